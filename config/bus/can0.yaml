@@ -1,0 +1,4 @@
+# The rover's real CAN bus.
+interface: socketcan
+channel: can0
+bitrate: 1000000

@@ -1,0 +1,523 @@
+"""Configuration: YAML files in config/ loaded into typed, validated dataclasses.
+
+Every constant the code uses lives in one file of config/. This module reads those files
+(with yaml.safe_load and no aliases), checks every key against the dataclass that owns it
+and raises ConfigError with a one-line message naming the file, the key path, the rule and
+the offending value. The CLI turns ConfigError into exit code 2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+DEFAULT_CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+MAX_FILE_BYTES = 1 << 20  # no legitimate config file comes near 1 MiB
+
+WHEEL_NAMES = ("front-left", "rear-left", "rear-right", "front-right")
+
+
+class ConfigError(Exception):
+    """A configuration problem, already phrased as the one line the user sees."""
+
+
+def num(default: Any = dataclasses.MISSING, **rule: Any) -> Any:
+    """A dataclass field with a numeric range rule: gt, ge, lt, le."""
+    if default is dataclasses.MISSING:
+        return field(metadata={"rule": rule})
+    return field(default=default, metadata={"rule": rule})
+
+
+# --------------------------------------------------------------------------- rover
+@dataclass(frozen=True)
+class Geometry:
+    lf_m: float = num(gt=0)
+    lr_m: float = num(gt=0)
+    dL_m: float = num(gt=0)
+    dR_m: float = num(gt=0)
+    H_m: float = num(ge=0)
+    mass_kg: float = num(gt=0)
+    yaw_inertia_kg_m2: float = num(gt=0)
+
+
+@dataclass(frozen=True)
+class Wheel:
+    radius_m: float = num(gt=0)
+    width_m: float = num(gt=0)
+    lug_height_m: float = num(0.0, ge=0)
+
+
+@dataclass(frozen=True)
+class Limits:
+    steering_max_deg: float = num(gt=0, le=90)
+    steering_rate_max_deg_s: float = num(gt=0)
+    wheel_rate_max_rad_s: float = num(gt=0)
+
+
+@dataclass(frozen=True)
+class Environment:
+    gravity_m_s2: float = num(gt=0)
+
+
+@dataclass(frozen=True)
+class RoverConfig:
+    geometry: Geometry
+    wheel: Wheel
+    limits: Limits
+    environment: Environment
+
+    @property
+    def weight_n(self) -> float:
+        return self.geometry.mass_kg * self.environment.gravity_m_s2
+
+
+# --------------------------------------------------------------------------- soil
+@dataclass(frozen=True)
+class SoilConfig:
+    name: str
+    cohesion_pa: float = num(ge=0)
+    friction_angle_deg: float = num(gt=0, lt=90)
+    kc: float = num()
+    kphi: float = num(gt=0)
+    density_kg_m3: float = num(gt=0)
+    n: float = num(gt=0)
+    kx_m: float = num(gt=0)
+    ky_m: float = num(gt=0)
+    a0: float = num(ge=0, le=1)
+    a1: float = num(ge=-1, le=1)
+    sinkage_ratio_lambda: float = num(0.0, ge=0, le=1)
+    # Optional slip-angle dependence of the shear moduli: k(beta) = k (1 + c |beta|/rad).
+    kx_per_rad: float = num(0.0)
+    ky_per_rad: float = num(0.0)
+    # What a fitted soil was fitted to; free-form, kept for the record.
+    fit: dict[str, Any] | None = None
+
+
+# --------------------------------------------------------------------------- control
+@dataclass(frozen=True)
+class Gains:
+    k1: float = num(ge=0)
+    k2: float = num(ge=0)
+    k3: float = num(ge=0)
+    k4: float = num(ge=0)
+    k5: float = num(ge=0)
+    k6: float = num(ge=0)
+
+
+@dataclass(frozen=True)
+class Reference:
+    speed_m_s: float = num(gt=0)
+    slip_ratio: float = num(ge=0, lt=1)
+
+
+@dataclass(frozen=True)
+class Baseline:
+    wheel_rate_rad_s: float = num()
+
+
+@dataclass(frozen=True)
+class Loops:
+    sensor_hz: float = num(gt=0, le=1000)
+    control_hz: float = num(gt=0, le=1000)
+
+
+@dataclass(frozen=True)
+class Model:
+    soil: str
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    gains: Gains
+    reference: Reference
+    baseline: Baseline
+    loops: Loops
+    model: Model
+
+
+# --------------------------------------------------------------------------- sensors
+@dataclass(frozen=True)
+class SerialPort:
+    port: str
+    baud: int = num(gt=0)
+    rate_hz: float = num(gt=0)
+
+
+@dataclass(frozen=True)
+class Camera:
+    device: str
+    width_px: int = num(ge=16, le=4096)
+    height_px: int = num(ge=16, le=4096)
+    fps: float = num(gt=0)
+    mm_per_px: float = num(gt=0)
+
+
+@dataclass(frozen=True)
+class SensorsConfig:
+    gyro: SerialPort
+    inclinometer: SerialPort
+    camera: Camera
+
+
+# --------------------------------------------------------------------------- bus, drives, sim
+@dataclass(frozen=True)
+class BusConfig:
+    name: str
+    interface: Literal[
+        "virtual", "socketcan", "pcan", "kvaser", "ixxat", "vector", "slcan", "serial"
+    ]
+    channel: str
+    bitrate: int = num(gt=0, le=1_000_000)
+
+
+@dataclass(frozen=True)
+class DrivesConfig:
+    drive_node_ids: tuple[int, int, int, int]
+    steer_node_ids: tuple[int, int, int, int]
+    encoder_counts_per_rev: int = num(gt=0)
+    drive_gear_ratio: float = num(gt=0)
+    steer_gear_ratio: float = num(gt=0)
+    heartbeat_producer_ms: int = num(gt=0, le=65535)
+    master_heartbeat_ms: int = num(gt=0, le=65535)
+    heartbeat_timeout_ms: int = num(gt=0, le=65535)
+    boot_timeout_s: float = num(gt=0)
+    sdo_timeout_s: float = num(gt=0)
+
+
+@dataclass(frozen=True)
+class Plant:
+    soil: str
+    step_s: float = num(gt=0, le=0.005)
+    slope_deg: float = num(ge=-45, le=45)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    plant: Plant
+    seed: int = num(ge=0)
+
+
+# --------------------------------------------------------------------------- all of it
+@dataclass(frozen=True)
+class Config:
+    rover: RoverConfig
+    control: ControlConfig
+    sensors: SensorsConfig
+    drives: DrivesConfig
+    sim: SimConfig
+    bus: BusConfig
+    soil: SoilConfig  # what the controller believes
+    sim_soil: SoilConfig  # what the simulated sand is
+    config_dir: Path = field(compare=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fully resolved configuration, for a run directory's config.yaml."""
+        out = {}
+        for f in dataclasses.fields(self):
+            if f.name == "config_dir":
+                continue
+            out[f.name] = _plain(dataclasses.asdict(getattr(self, f.name)))
+        out["config_dir"] = str(self.config_dir)
+        return out
+
+
+def _plain(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+# Files of the config folder and the dataclass each one fills.
+FILES: dict[str, tuple[str, type]] = {
+    "rover": ("rover.yaml", RoverConfig),
+    "control": ("control.yaml", ControlConfig),
+    "sensors": ("sensors.yaml", SensorsConfig),
+    "drives": ("drives.yaml", DrivesConfig),
+    "sim": ("sim.yaml", SimConfig),
+}
+
+
+# --------------------------------------------------------------------------- reading
+class _NoAliasLoader(yaml.SafeLoader):
+    """safe_load without anchors/aliases: no config needs them and they enable YAML bombs."""
+
+    def compose_node(self, parent: Any, index: Any) -> Any:  # noqa: D401
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(
+                None, None, "aliases are not allowed", event.start_mark
+            )
+        return super().compose_node(parent, index)
+
+
+def _display(path: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
+def read_yaml(path: Path) -> Any:
+    """Read one YAML file; every failure becomes a one-line ConfigError naming the file."""
+    shown = _display(path)
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise ConfigError(f"{shown}: file not found") from None
+    except OSError as e:
+        raise ConfigError(f"{shown}: cannot read ({e.strerror})") from None
+    if size > MAX_FILE_BYTES:
+        raise ConfigError(f"{shown}: file too large ({size} bytes, limit {MAX_FILE_BYTES})")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{shown}: cannot read ({e})") from None
+    try:
+        return yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+        raise ConfigError(f"{shown}: invalid YAML: {problem}{where}") from None
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, dict):
+        return "a mapping"
+    if isinstance(value, list):
+        return "a list"
+    return str(value)
+
+
+def _type_name(tp: Any) -> str:
+    return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}.get(
+        tp, getattr(tp, "__name__", str(tp))
+    )
+
+
+def build(cls: type, data: Any, file: str, path: str = "") -> Any:
+    """Validate `data` (from YAML) against dataclass `cls`; raise ConfigError on the first fault."""
+    prefix = f"{file}: {path}: " if path else f"{file}: "
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix}must be a mapping (got {_fmt(data)})")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init and f.name != "config_dir"}
+    for key in data:
+        if key not in fields:
+            where = f"{path}.{key}" if path else str(key)
+            raise ConfigError(f"{file}: {where}: unknown key")
+    kwargs = {}
+    for name, f in fields.items():
+        where = f"{path}.{name}" if path else name
+        if name not in data:
+            if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:
+                continue
+            raise ConfigError(f"{file}: {where}: missing key")
+        kwargs[name] = _value(hints[name], data[name], file, where, f.metadata.get("rule", {}))
+    return cls(**kwargs)
+
+
+def _value(tp: Any, value: Any, file: str, where: str, rule: dict[str, Any]) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _value(inner[0], value, file, where, rule)
+    if dataclasses.is_dataclass(tp):
+        return build(tp, value, file, where)
+    if origin is Literal:
+        if value not in args:
+            allowed = ", ".join(str(a) for a in args)
+            raise ConfigError(f"{file}: {where}: must be one of {allowed} (got {_fmt(value)})")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list) or len(value) != len(args):
+            raise ConfigError(f"{file}: {where}: must be a list of {len(args)} (got {_fmt(value)})")
+        return tuple(
+            _value(a, v, file, f"{where}[{i}]", rule)
+            for i, (a, v) in enumerate(zip(args, value, strict=True))
+        )
+    if origin is dict or tp is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{file}: {where}: must be a mapping (got {_fmt(value)})")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{file}: {where}: must be a string (got {_fmt(value)})")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{file}: {where}: must be true or false (got {_fmt(value)})")
+        return value
+    if tp in (int, float):
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if tp is int and ok and isinstance(value, float):
+            ok = value.is_integer()
+        if not ok:
+            raise ConfigError(f"{file}: {where}: must be {_type_name(tp)} (got {_fmt(value)})")
+        if not math.isfinite(value):
+            raise ConfigError(f"{file}: {where}: must be finite (got {value})")
+        value = tp(value)
+        _check_range(value, rule, file, where)
+        return value
+    raise TypeError(f"unsupported config type {tp!r}")  # a bug in this module, not user input
+
+
+_RULES = {
+    "gt": (lambda v, b: v > b, ">"),
+    "ge": (lambda v, b: v >= b, ">="),
+    "lt": (lambda v, b: v < b, "<"),
+    "le": (lambda v, b: v <= b, "<="),
+}
+
+
+def _check_range(value: float, rule: dict[str, Any], file: str, where: str) -> None:
+    for key, bound in rule.items():
+        test, sym = _RULES[key]
+        if not test(value, bound):
+            raise ConfigError(f"{file}: {where}: must be {sym} {bound:g} (got {value:g})")
+
+
+# --------------------------------------------------------------------------- overrides
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """`rover.wheel.radius_m=0.06` -> (["rover", "wheel", "radius_m"], 0.06)."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text}: expected KEY.PATH=VALUE")
+    key, raw = text.split("=", 1)
+    parts = key.strip().split(".")
+    if len(parts) < 2 or not all(parts):
+        raise ConfigError(f"--set {text}: key must be FILE.KEY[.KEY...], e.g. rover.wheel.radius_m")
+    try:
+        value = yaml.load(raw, Loader=_NoAliasLoader) if raw.strip() else ""
+    except yaml.YAMLError:
+        raise ConfigError(f"--set {text}: value is not valid YAML") from None
+    return parts, value
+
+
+SECTIONS = (*FILES, "bus", "soil", "sim_soil")
+
+
+def _apply(raw: dict[str, Any], parts: list[str], value: Any, text: str) -> None:
+    """Set one key; an unknown leaf key is left for build() to report with its file name."""
+    node: Any = raw
+    for p in parts[:-1]:
+        if not isinstance(node, dict) or p not in node:
+            raise ConfigError(f"--set {text}: no such key {'.'.join(parts)}")
+        node = node[p]
+    if not isinstance(node, dict):
+        raise ConfigError(f"--set {text}: no such key {'.'.join(parts)}")
+    node[parts[-1]] = value
+
+
+def _resolve_named(kind: str, name_or_path: str, config_dir: Path) -> Path:
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or "/" in name_or_path:
+        return p
+    return config_dir / kind / f"{name_or_path}.yaml"
+
+
+def load_soil(name_or_path: str, config_dir: Path = DEFAULT_CONFIG_DIR) -> SoilConfig:
+    """A soil by name (config/soil/NAME.yaml) or by path."""
+    path = _resolve_named("soil", name_or_path, config_dir)
+    raw = read_yaml(path)
+    if isinstance(raw, dict) and "name" not in raw:
+        raw = {"name": path.stem, **raw}
+    return build(SoilConfig, raw, _display(path))
+
+
+def load(
+    config_dir: Path | str | None = None,
+    *,
+    bus: str = "sim",
+    soil: str | None = None,
+    sim_soil: str | None = None,
+    overrides: list[str] = (),  # type: ignore[assignment]
+) -> Config:
+    """Load and validate the whole configuration folder."""
+    cdir = Path(config_dir) if config_dir is not None else DEFAULT_CONFIG_DIR
+    if not cdir.is_dir():
+        raise ConfigError(f"{_display(cdir)}: config folder not found")
+    parsed = [(t, *parse_override(t)) for t in overrides]
+    for text, parts, _ in parsed:
+        if parts[0] not in SECTIONS:
+            raise ConfigError(
+                f"--set {text}: unknown section {parts[0]!r} (one of {', '.join(SECTIONS)})"
+            )
+
+    raws: dict[str, Any] = {}
+    shown: dict[str, str] = {}
+    for section, (fname, _cls) in FILES.items():
+        path = cdir / fname
+        raws[section] = read_yaml(path)
+        shown[section] = _display(path)
+    bus_path = _resolve_named("bus", bus, cdir)
+    raws["bus"] = read_yaml(bus_path)
+    shown["bus"] = _display(bus_path)
+    if isinstance(raws["bus"], dict) and "name" not in raws["bus"]:
+        raws["bus"] = {"name": bus_path.stem, **raws["bus"]}
+
+    # Overrides of the fixed files first, so that --set control.model.soil=... picks the soil.
+    for text, parts, value in parsed:
+        if parts[0] in raws:
+            if not isinstance(raws[parts[0]], dict):
+                continue  # build() reports the file itself
+            _apply(raws[parts[0]], parts[1:], value, text)
+
+    built: dict[str, Any] = {}
+    for section, (_fname, cls) in FILES.items():
+        built[section] = build(cls, raws[section], shown[section])
+    built["bus"] = build(BusConfig, raws["bus"], shown["bus"])
+
+    for section, chosen, default in (
+        ("soil", soil, built["control"].model.soil),
+        ("sim_soil", sim_soil, built["sim"].plant.soil),
+    ):
+        path = _resolve_named("soil", chosen or default, cdir)
+        raw = read_yaml(path)
+        if isinstance(raw, dict) and "name" not in raw:
+            raw = {"name": path.stem, **raw}
+        for text, parts, value in parsed:
+            if parts[0] == section and isinstance(raw, dict):
+                _apply(raw, parts[1:], value, text)
+        built[section] = build(SoilConfig, raw, _display(path))
+
+    _cross_check(built, shown)
+    return Config(config_dir=cdir, **built)
+
+
+def _cross_check(built: dict[str, Any], shown: dict[str, str]) -> None:
+    d: DrivesConfig = built["drives"]
+    ids = list(d.drive_node_ids) + list(d.steer_node_ids)
+    for i, nid in enumerate(ids):
+        key = f"drive_node_ids[{i}]" if i < 4 else f"steer_node_ids[{i - 4}]"
+        if not 1 <= nid <= 127:
+            raise ConfigError(
+                f"{shown['drives']}: {key}: must be a CANopen node ID 1..127 (got {nid})"
+            )
+    if len(set(ids)) != len(ids):
+        raise ConfigError(f"{shown['drives']}: node ids: must be distinct (got {ids})")
+    if d.heartbeat_timeout_ms <= d.master_heartbeat_ms:
+        raise ConfigError(
+            f"{shown['drives']}: heartbeat_timeout_ms: must be > master_heartbeat_ms "
+            f"({d.master_heartbeat_ms}) (got {d.heartbeat_timeout_ms})"
+        )
+    loops: Loops = built["control"].loops
+    ratio = loops.sensor_hz / loops.control_hz
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ConfigError(
+            f"{shown['control']}: loops.control_hz: sensor_hz must be a whole multiple of it "
+            f"(got {loops.control_hz:g})"
+        )

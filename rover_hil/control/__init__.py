@@ -1,0 +1,1 @@
+"""Pure control: paths, feedback law, feed-forward, merged and baseline controllers."""

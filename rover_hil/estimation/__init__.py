@@ -1,0 +1,1 @@
+"""Pure estimation: pose fusion, slips from encoders, visual odometry."""

@@ -1,0 +1,1 @@
+"""Pure physics: kinematics, slips, terramechanics, loads. No I/O, no clocks."""

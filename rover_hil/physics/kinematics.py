@@ -1,0 +1,82 @@
+"""Rigid-body kinematics of the four-wheel rover and the paper's slip definitions (eqs 12-14,
+19-20). Wheel order: 1 front-left, 2 rear-left, 3 rear-right, 4 front-right (index 0..3).
+
+Frames: slope frame (x along the level traverse direction, y up the slope, z normal);
+body frame xb forward, yb left; a wheel's frame is the body frame turned by its steering
+angle delta_i (positive counter-clockwise seen from above, i.e. toward the left).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rover_hil.config import Geometry
+
+# Below this speed [m/s] the slip definitions are regularised (they are singular at rest).
+# 1 mm/s is well under the 20 mm/s of the experiments and above encoder noise.
+LOW_SPEED_M_S = 1e-3
+
+
+def wheel_offsets_body(geom: Geometry) -> np.ndarray:
+    """(4, 2) wheel contact points relative to the CG in the body frame."""
+    return np.array(
+        [
+            [geom.lf_m, geom.dL_m],
+            [-geom.lr_m, geom.dL_m],
+            [-geom.lr_m, -geom.dR_m],
+            [geom.lf_m, -geom.dR_m],
+        ]
+    )
+
+
+def rotation(yaw: float | np.ndarray) -> np.ndarray:
+    """2x2 rotation body -> slope frame (stacked over a leading axis if yaw is an array)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def wheel_offsets_world(geom: Geometry, yaw: float) -> np.ndarray:
+    """(4, 2) offsets (X_i, Y_i) of eqs 19-20 in the slope frame at heading `yaw`."""
+    return wheel_offsets_body(geom) @ rotation(yaw).T
+
+
+def wheel_velocities_body(vbx: float, vby: float, yaw_rate: float, geom: Geometry) -> np.ndarray:
+    """(4, 2) wheel-centre velocities in the body frame for one rigid twist: v + w x r."""
+    r = wheel_offsets_body(geom)
+    return np.stack([vbx - yaw_rate * r[:, 1], vby + yaw_rate * r[:, 0]], axis=-1)
+
+
+def to_wheel_frame(v_body: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Body-frame wheel velocities (..., 2) -> (vx, vy) in each wheel's steered frame."""
+    c, s = np.cos(delta), np.sin(delta)
+    vx = c * v_body[..., 0] + s * v_body[..., 1]
+    vy = -s * v_body[..., 0] + c * v_body[..., 1]
+    return vx, vy
+
+
+def _reg(d: np.ndarray, eps: float) -> np.ndarray:
+    """Denominator with its sign kept and its magnitude at least eps (sign(0) taken as +)."""
+    sign = np.where(d < 0, -1.0, 1.0)
+    return sign * np.maximum(np.abs(d), eps)
+
+
+def slip_ratio(
+    r_omega: np.ndarray | float, vx: np.ndarray | float, eps: float = LOW_SPEED_M_S
+) -> np.ndarray:
+    """Eq 12-13: s = (r w - vx)/(r w) when |r w| >= |vx| (driving), else (r w - vx)/vx
+    (braking); clipped to [-1, 1]. Near rest the denominator is held at eps, so s -> 0
+    smoothly when both speeds vanish instead of 0/0."""
+    rw = np.asarray(r_omega, dtype=float)
+    v = np.asarray(vx, dtype=float)
+    denom = np.where(np.abs(rw) >= np.abs(v), rw, v)
+    return np.clip((rw - v) / _reg(denom, eps), -1.0, 1.0)
+
+
+def slip_angle(
+    vx: np.ndarray | float, vy: np.ndarray | float, eps: float = LOW_SPEED_M_S
+) -> np.ndarray:
+    """Eq 14 form atan(vy / vx), for a wheel (wheel frame) or the vehicle (body frame).
+    |vx| is held at eps or more, so at rest the angle is 0 and with pure side motion it tends
+    to +-90 deg with the sign of vy (for vx >= 0)."""
+    v = np.asarray(vx, dtype=float)
+    return np.arctan(np.asarray(vy, dtype=float) / _reg(v, eps))
