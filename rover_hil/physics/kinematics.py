@@ -80,3 +80,25 @@ def slip_angle(
     to +-90 deg with the sign of vy (for vx >= 0)."""
     v = np.asarray(vx, dtype=float)
     return np.arctan(np.asarray(vy, dtype=float) / _reg(v, eps))
+
+
+def roll_pitch_on_slope(slope_rad: float, yaw_rad: float) -> tuple[float, float]:
+    """What the two inclinometers read on a plane slope (each axis measured on its own).
+
+    Gravity in the body frame is g (-sin ts sin yaw, -sin ts cos yaw, -cos ts): driving along
+    +x the left side is uphill. Conventions: pitch > 0 nose up, roll > 0 left side up, so
+    sin(pitch) = sin(ts) sin(yaw) and sin(roll) = sin(ts) cos(yaw).
+    """
+    s = np.sin(slope_rad)
+    return float(np.arcsin(s * np.cos(yaw_rad))), float(np.arcsin(s * np.sin(yaw_rad)))
+
+
+def slope_from_roll_pitch(roll_rad: float, pitch_rad: float) -> tuple[float, float]:
+    """Inverse of roll_pitch_on_slope: (slope angle, heading yaw relative to the level line).
+
+    The slope is fixed by sin^2 ts = sin^2 roll + sin^2 pitch; the yaw is only defined on a
+    slope (returned as 0 on level ground)."""
+    sr, sp = np.sin(roll_rad), np.sin(pitch_rad)
+    s = min(1.0, float(np.hypot(sr, sp)))
+    yaw = float(np.arctan2(sp, sr)) if s > 0 else 0.0
+    return float(np.arcsin(s)), yaw

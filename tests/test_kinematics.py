@@ -1,0 +1,76 @@
+"""Kinematics and slip definitions (eqs 12-14, 19-20)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from rover_hil import config
+from rover_hil.physics import kinematics as k
+
+GEOM = config.load(soil="toyoura-table1", sim_soil="toyoura-table1").rover.geometry
+
+
+def test_offsets_match_eqs_19_20() -> None:
+    th = 0.3
+    X = k.wheel_offsets_world(GEOM, th)
+    c, s = np.cos(th), np.sin(th)
+    lf, lr, dl, dr = GEOM.lf_m, GEOM.lr_m, GEOM.dL_m, GEOM.dR_m
+    expected = [
+        (lf * c - dl * s, lf * s + dl * c),
+        (-lr * c - dl * s, -lr * s + dl * c),
+        (-lr * c + dr * s, -lr * s - dr * c),
+        (lf * c + dr * s, lf * s - dr * c),
+    ]
+    np.testing.assert_allclose(X, expected, atol=1e-12)
+
+
+def test_pure_rotation_moves_left_wheels_backward() -> None:
+    v = k.wheel_velocities_body(0.0, 0.0, 1.0, GEOM)
+    # Counter-clockwise yaw: left wheels (y > 0) move backward, front wheels move left.
+    assert v[0, 0] < 0 and v[1, 0] < 0 and v[2, 0] > 0 and v[3, 0] > 0
+    assert v[0, 1] > 0 and v[3, 1] > 0 and v[1, 1] < 0 and v[2, 1] < 0
+
+
+def test_slip_ratio_driving_and_braking() -> None:
+    assert k.slip_ratio(0.02, 0.01) == pytest.approx(0.5)
+    assert k.slip_ratio(0.01, 0.02) == pytest.approx(-0.5)
+    assert k.slip_ratio(0.02, 0.0) == pytest.approx(1.0)
+    assert k.slip_ratio(-0.02, -0.01) == pytest.approx(0.5)  # reverse driving mirrors forward
+
+
+def test_slips_are_finite_and_zero_at_rest() -> None:
+    assert k.slip_ratio(0.0, 0.0) == 0.0
+    assert k.slip_angle(0.0, 0.0) == 0.0
+    # Tiny creep stays bounded, not 0/0.
+    assert abs(k.slip_ratio(1e-6, -1e-6)) <= 1.0
+    assert k.slip_angle(0.0, 0.01) == pytest.approx(np.arctan(10.0))
+
+
+@given(st.floats(-1, 1), st.floats(-1, 1))
+def test_slip_ratio_always_in_range(rw: float, vx: float) -> None:
+    s = float(k.slip_ratio(rw, vx))
+    assert -1.0 <= s <= 1.0
+
+
+def test_wheel_frame_of_straight_wheel_is_body_frame() -> None:
+    vx, vy = k.to_wheel_frame(np.array([[1.0, 0.5]]), np.array([0.0]))
+    assert (vx[0], vy[0]) == (1.0, 0.5)
+    vx, vy = k.to_wheel_frame(np.array([[1.0, 0.0]]), np.array([np.pi / 2]))
+    assert vx[0] == pytest.approx(0.0, abs=1e-12) and vy[0] == pytest.approx(-1.0)
+
+
+@given(st.floats(0.0, 0.6), st.floats(-np.pi, np.pi))
+def test_roll_pitch_round_trip(slope: float, yaw: float) -> None:
+    roll, pitch = k.roll_pitch_on_slope(slope, yaw)
+    s, y = k.slope_from_roll_pitch(roll, pitch)
+    assert s == pytest.approx(slope, abs=1e-9)
+    if slope > 1e-6:
+        assert np.cos(y - yaw) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_traversing_along_x_left_side_is_up() -> None:
+    roll, pitch = k.roll_pitch_on_slope(np.radians(10), 0.0)
+    assert roll == pytest.approx(np.radians(10)) and pitch == pytest.approx(0.0)
