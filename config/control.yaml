@@ -16,3 +16,14 @@ loops:
   control_hz: 5.0
 model:
   soil: toyoura         # soil the controller believes (config/soil/NAME.yaml)
+safety:                 # the supervisor's thresholds (docs/safety.md)
+  sensor_stale_samples: 3        # gyro/inclinometer sample older than this many 50 Hz periods: stale
+  vo_stale_frames: 3             # VO estimate older than this many camera frames: stale
+  gyro_max_dropout_s: 1.0        # stale gyro bridged by VO yaw for at most this long, then stop
+  inclinometer_max_dropout_s: 5.0  # stale inclinometers: slope held for at most this long
+  vo_max_dropout_s: 2.0          # stale VO bridged by encoders + gyro for at most this long
+  max_consecutive_overruns: 5    # control-loop deadlines missed in a row before a stop
+  max_lateral_error_m: 0.5       # estimated distance from the path beyond which the run stops
+  max_slip_ratio: 0.98           # |s_i| of every wheel above this for max_slip_time_s: stuck
+  max_slip_time_s: 5.0
+  feedback_timeout_s: 0.5        # wall time to wait for the drives' TPDOs after a SYNC

@@ -1,0 +1,1 @@
+"""Runtime wiring: the two loops, their schedulers and clocks, the safety supervisor."""

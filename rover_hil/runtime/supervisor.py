@@ -1,0 +1,157 @@
+"""The safety supervisor: decides, every sensor cycle, whether the bridge can still vouch for
+control. Its conditions, thresholds and actions are the table of docs/safety.md; a stop
+decision makes the runtime quick-stop every drive, zero the targets and disable them.
+
+It only observes (events, freshness, errors, timing) and answers; it never touches a driver.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from rover_hil.config import Safety
+
+# Drive event kinds (drivers.motors.DriveEvent.kind) that end a run at once.
+FATAL_DRIVE_EVENTS = {"heartbeat_lost", "emcy", "fault", "bus_error", "bus_off", "boot_up"}
+
+
+@dataclass(frozen=True)
+class Stop:
+    reason: str  # short machine-readable cause, e.g. "heartbeat_lost"
+    detail: str  # one line for the user
+
+
+@dataclass
+class SensorHealth:
+    """How long a sensor has gone without a new sample, in run seconds."""
+
+    name: str
+    period_s: float
+    stale_after_periods: int
+    max_dropout_s: float
+    last_sample_t: float | None = None
+    stale_since: float | None = None
+
+    def observe(self, t_s: float, got_new: bool) -> None:
+        if got_new:
+            self.last_sample_t = t_s
+            self.stale_since = None
+            return
+        ref = self.last_sample_t if self.last_sample_t is not None else 0.0
+        if self.stale_since is None and t_s - ref > self.stale_after_periods * self.period_s:
+            self.stale_since = t_s
+
+    @property
+    def stale(self) -> bool:
+        return self.stale_since is not None
+
+    def dropout_exceeded(self, t_s: float) -> bool:
+        return self.stale_since is not None and t_s - self.stale_since > self.max_dropout_s
+
+
+@dataclass
+class Supervisor:
+    safety: Safety
+    sensor_period_s: float
+    camera_period_s: float
+    stop: Stop | None = None
+    events: list[dict] = field(default_factory=list)
+    clamps: int = 0
+    degraded: set[str] = field(default_factory=set)
+    _slip_since: float | None = None
+
+    def __post_init__(self) -> None:
+        s = self.safety
+        self.gyro = SensorHealth(
+            "gyro", self.sensor_period_s, s.sensor_stale_samples, s.gyro_max_dropout_s
+        )
+        self.inclinometer = SensorHealth(
+            "inclinometer",
+            self.sensor_period_s,
+            s.sensor_stale_samples,
+            s.inclinometer_max_dropout_s,
+        )
+        self.vo = SensorHealth("vo", self.camera_period_s, s.vo_stale_frames, s.vo_max_dropout_s)
+
+    # ------------------------------------------------------------------ observations
+    def _trip(self, reason: str, detail: str) -> None:
+        if self.stop is None:
+            self.stop = Stop(reason, detail)
+
+    def drive_event(self, t_s: float, kind: str, node_id: int | None, detail: str) -> None:
+        self.events.append({"t_s": t_s, "kind": kind, "node_id": node_id, "detail": detail})
+        if kind in FATAL_DRIVE_EVENTS:
+            who = f"node {node_id}" if node_id is not None else "bus"
+            self._trip(kind, f"{who}: {detail}" if detail else who)
+
+    def sensors(self, t_s: float, gyro_new: bool, incl_new: bool, vo_new: bool) -> None:
+        for health, new in (
+            (self.gyro, gyro_new),
+            (self.inclinometer, incl_new),
+            (self.vo, vo_new),
+        ):
+            was = health.stale
+            health.observe(t_s, new)
+            if health.stale and not was:
+                self.degraded.add(health.name)
+                self.events.append(
+                    {
+                        "t_s": t_s,
+                        "kind": f"{health.name}_stale",
+                        "node_id": None,
+                        "detail": "degraded",
+                    }
+                )
+            elif was and not health.stale:
+                self.degraded.discard(health.name)
+                self.events.append(
+                    {"t_s": t_s, "kind": f"{health.name}_recovered", "node_id": None, "detail": ""}
+                )
+            if health.dropout_exceeded(t_s):
+                self._trip(
+                    f"{health.name}_lost",
+                    f"{health.name} silent for more than {health.max_dropout_s:g} s",
+                )
+
+    def control_overruns(self, consecutive: int) -> None:
+        if consecutive > self.safety.max_consecutive_overruns:
+            self._trip(
+                "control_overrun",
+                f"control loop missed {consecutive} deadlines in a row "
+                f"(limit {self.safety.max_consecutive_overruns})",
+            )
+
+    def feedback_missing(self, nodes: list[int]) -> None:
+        if nodes:
+            self.events.append(
+                {"t_s": None, "kind": "feedback_missing", "node_id": None, "detail": str(nodes)}
+            )
+
+    def estimate(self, t_s: float, lateral_error_m: float, slip_ratios: list[float]) -> None:
+        if abs(lateral_error_m) > self.safety.max_lateral_error_m:
+            self._trip(
+                "diverged",
+                f"estimated distance from the path {lateral_error_m:+.3f} m beyond "
+                f"{self.safety.max_lateral_error_m:g} m",
+            )
+        if min(abs(s) for s in slip_ratios) > self.safety.max_slip_ratio:
+            if self._slip_since is None:
+                self._slip_since = t_s
+            elif t_s - self._slip_since > self.safety.max_slip_time_s:
+                self._trip(
+                    "stuck",
+                    f"every wheel above slip ratio {self.safety.max_slip_ratio:g} for "
+                    f"{self.safety.max_slip_time_s:g} s",
+                )
+        else:
+            self._slip_since = None
+
+    def clamped(self, n: int) -> None:
+        self.clamps += n
+
+    def recorder_error(self, error: str | None) -> None:
+        if error:
+            self._trip("telemetry", f"telemetry cannot be written: {error}")
+
+    def signal(self, name: str) -> None:
+        self._trip("signal", f"{name} received")

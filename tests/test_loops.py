@@ -1,0 +1,58 @@
+"""Schedulers: absolute deadlines, ordering, overrun skipping, statistics."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from rover_hil.runtime.loops import LockstepScheduler, Loop, RealtimeScheduler, StopRun
+
+
+def test_lockstep_runs_loops_in_deadline_order_faster_first() -> None:
+    trace: list[tuple[str, int, float]] = []
+
+    def step(name: str, stop_at: float | None = None):
+        async def f(k: int, t: float) -> None:
+            trace.append((name, k, round(t, 9)))
+            if stop_at is not None and t >= stop_at:
+                raise StopRun
+
+        return f
+
+    sensor = Loop("sensor", 0.02, step("sensor", stop_at=0.42))
+    control = Loop("control", 0.2, step("control"))
+    asyncio.run(LockstepScheduler([control, sensor]).run())
+    # At t = 0, 0.2, 0.4 the sensor cycle runs before the control cycle.
+    assert trace[0] == ("sensor", 0, 0.0) and trace[1] == ("control", 0, 0.0)
+    i = trace.index(("control", 1, 0.2))
+    assert trace[i - 1] == ("sensor", 10, 0.2)
+    assert sum(1 for n, *_ in trace if n == "sensor") == 22
+    assert sensor.stats.cycles == 21  # the stopping cycle raised before it was recorded
+    assert control.stats.cycles == 3
+
+
+def test_realtime_skips_missed_deadlines_instead_of_bursting() -> None:
+    calls: list[int] = []
+
+    async def slow(k: int, t: float) -> None:
+        calls.append(k)
+        if k == 2:
+            await asyncio.sleep(0.055)  # blocks past two more deadlines of a 20 ms loop
+
+    loop = Loop("sensor", 0.02, slow)
+    asyncio.run(RealtimeScheduler([loop]).run(max_time_s=0.2))
+    assert loop.stats.overruns >= 2
+    # The missed cycles were skipped, not run late one after another.
+    assert 3 not in calls or 4 not in calls
+    s = loop.stats.summary()
+    assert s["period_ms"] == pytest.approx(20.0)
+    assert s["lateness_ms"]["p50"] is not None and s["lateness_ms"]["p50"] >= 0.0
+
+
+def test_realtime_propagates_step_errors() -> None:
+    async def bad(k: int, t: float) -> None:
+        raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        asyncio.run(RealtimeScheduler([Loop("x", 0.01, bad)]).run(max_time_s=1.0))
