@@ -134,12 +134,27 @@ class Model:
 
 
 @dataclass(frozen=True)
+class Safety:
+    sensor_stale_samples: int = num(ge=1)
+    vo_stale_frames: int = num(ge=1)
+    gyro_max_dropout_s: float = num(ge=0)
+    inclinometer_max_dropout_s: float = num(ge=0)
+    vo_max_dropout_s: float = num(ge=0)
+    max_consecutive_overruns: int = num(ge=1)
+    max_lateral_error_m: float = num(gt=0)
+    max_slip_ratio: float = num(gt=0, le=1)
+    max_slip_time_s: float = num(gt=0)
+    feedback_timeout_s: float = num(gt=0)
+
+
+@dataclass(frozen=True)
 class ControlConfig:
     gains: Gains
     reference: Reference
     baseline: Baseline
     loops: Loops
     model: Model
+    safety: Safety
 
 
 # --------------------------------------------------------------------------- sensors
@@ -199,8 +214,31 @@ class Plant:
 
 
 @dataclass(frozen=True)
+class GyroModel:
+    # Vibrating-structure yaw gyro: measured = true + bias + white noise, bias random-walks.
+    bias_deg_s: float = num()
+    bias_drift_deg_s_per_sqrt_s: float = num(ge=0)
+    noise_density_deg_s_per_sqrt_hz: float = num(ge=0)
+    range_deg_s: float = num(gt=0)
+
+
+@dataclass(frozen=True)
+class InclinometerModel:
+    noise_deg: float = num(ge=0)
+    # The wire field +DD.DDD cannot carry finer than 0.001 deg (docs/protocol.md).
+    resolution_deg: float = num(ge=0.001)
+
+
+@dataclass(frozen=True)
+class SimSensors:
+    gyro: GyroModel
+    inclinometer: InclinometerModel
+
+
+@dataclass(frozen=True)
 class SimConfig:
     plant: Plant
+    sensors: SimSensors
     seed: int = num(ge=0)
 
 
