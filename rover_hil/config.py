@@ -453,10 +453,10 @@ def _apply(raw: dict[str, Any], parts: list[str], value: Any, text: str) -> None
     node: Any = raw
     for p in parts[:-1]:
         if not isinstance(node, dict) or p not in node:
-            raise ConfigError(f"--set {text}: no such key {'.'.join(parts)}")
+            raise ConfigError(f"--set {text}: no such key {text.split('=', 1)[0].strip()}")
         node = node[p]
     if not isinstance(node, dict):
-        raise ConfigError(f"--set {text}: no such key {'.'.join(parts)}")
+        raise ConfigError(f"--set {text}: no such key {text.split('=', 1)[0].strip()}")
     node[parts[-1]] = value
 
 
