@@ -1,0 +1,449 @@
+"""RunRecorder: the run directory of one run (telemetry.mcap, can.log, config.yaml,
+summary.json).
+
+The loops only ever call `log*()` and the CAN listener: each is a non-blocking put into one
+bounded queue. One writer thread drains it into the files. Consequences, by design:
+
+- A full queue (disk too slow) drops the message and counts it in `dropped`; the caller is
+  never blocked.
+- A failed write (disk full, I/O error) stops the writer and sets `error`; later messages
+  are counted as dropped. No exception reaches the caller: the runtime's supervisor polls
+  `error` and stops the run safely.
+- Every `flush_interval_s` the writer closes the open MCAP chunk and flushes both files
+  (and fsyncs, unless disabled), so after SIGKILL or power loss everything older than about
+  one flush interval is readable (rover_hil.telemetry.reader recovers footerless files).
+- `close()` finalises every file (MCAP summary and footer, can.log flushed). It only sets
+  an Event and joins the writer thread, never takes a lock `log()` takes, so it is safe to
+  call from a SIGINT/SIGTERM handler that interrupted a `log()` call.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import logging
+import math
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import can
+import cv2
+import numpy as np
+import yaml
+from mcap.writer import CompressionType, Writer
+
+from rover_hil.config import Telemetry
+from rover_hil.telemetry import schemas
+from rover_hil.telemetry.canlog import CandumpFile, CanLogListener, _fsync
+
+log = logging.getLogger(__name__)
+
+MCAP_NAME = "telemetry.mcap"
+CAN_NAME = "can.log"
+CONFIG_NAME = "config.yaml"
+SUMMARY_NAME = "summary.json"
+
+Opener = Callable[[Path], BinaryIO]
+
+# mcap 1.6.0 has no public "close the current chunk now"; the time-based flush that the
+# SIGKILL guarantee rests on needs it. tests/test_recorder.py fails if a release renames it.
+_FINALIZE_CHUNK = "_Writer__finalize_chunk"
+
+
+def _default_opener(path: Path) -> BinaryIO:
+    return open(path, "wb")  # noqa: SIM115 - closed by the writer thread
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _finite(obj: Any) -> Any:
+    """NaN/inf -> null: JSON has no NaN and Foxglove rejects it."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def encode(payload: dict[str, Any]) -> bytes:
+    """A payload as compact JSON (numpy arrays and scalars allowed; NaN becomes null)."""
+    try:
+        text = json.dumps(payload, default=_json_default, allow_nan=False, separators=(",", ":"))
+    except ValueError:  # a non-finite float somewhere
+        plain = json.loads(json.dumps(payload, default=_json_default))
+        text = json.dumps(_finite(plain), allow_nan=False, separators=(",", ":"))
+    return text.encode()
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class RunRecorder:
+    """Records one run into `run_dir` off the real-time loops (see the module docstring)."""
+
+    def __init__(
+        self,
+        run_dir: Path,
+        *,
+        queue_size: int = 20000,
+        flush_interval_s: float = 0.5,
+        camera_every_n: int = 6,
+        jpeg_quality: int = 80,
+        chunk_size_bytes: int = 256 * 1024,
+        fsync: bool = True,
+        can_channel: str = "can0",
+        opener: Opener | None = None,
+    ) -> None:
+        if queue_size < 1 or flush_interval_s <= 0 or camera_every_n < 1:
+            raise ValueError("queue_size >= 1, flush_interval_s > 0, camera_every_n >= 1")
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.flush_interval_s = flush_interval_s
+        self.camera_every_n = camera_every_n
+        self.jpeg_quality = jpeg_quality
+        self._fsync = fsync
+        self._q: queue.Queue[tuple[Any, ...]] = queue.Queue(maxsize=queue_size)
+        self._count_lock = threading.Lock()  # only log() paths take it, never close()
+        self._dropped = 0
+        self._rejected = 0
+        self._image_calls: dict[str, int] = {}
+        self._stop = threading.Event()
+        self._closed = False
+        self.error: str | None = None
+        self.messages_written = 0
+        self.frames_written = 0
+
+        open_ = opener or _default_opener
+        # Opening happens here, in the caller: a run must not start without its log files.
+        self._mcap_file = open_(self.run_dir / MCAP_NAME)
+        self._can_raw = open_(self.run_dir / CAN_NAME)
+        self._writer = Writer(
+            self._mcap_file, chunk_size=chunk_size_bytes, compression=CompressionType.ZSTD
+        )
+        if not hasattr(self._writer, _FINALIZE_CHUNK):
+            raise RuntimeError(f"mcap Writer lacks {_FINALIZE_CHUNK}: timed flushes impossible")
+        self._writer.start(profile="", library="rover-hil")
+        self._candump = CandumpFile(self._can_raw, channel=can_channel)
+        self._channels: dict[str, int] = {}
+        self._schema_ids: dict[str, int] = {}
+        self._thread = threading.Thread(target=self._run, name="telemetry-writer", daemon=True)
+        self._thread.start()
+
+    @classmethod
+    def from_config(cls, run_dir: Path, tel: Telemetry, **kw: Any) -> RunRecorder:
+        """A recorder with the settings of config/control.yaml `telemetry:`."""
+        return cls(
+            run_dir,
+            queue_size=tel.queue_size,
+            flush_interval_s=tel.flush_interval_s,
+            camera_every_n=tel.camera_every_n,
+            jpeg_quality=tel.jpeg_quality,
+            fsync=tel.fsync,
+            **kw,
+        )
+
+    # ------------------------------------------------------------------ public, any thread
+    @property
+    def dropped(self) -> int:
+        """Messages and frames not recorded: queue full, or the writer had stopped on error."""
+        return self._dropped
+
+    @property
+    def rejected(self) -> int:
+        """Messages refused as malformed (not JSON-serialisable, bad time): a caller bug."""
+        return self._rejected
+
+    def log(self, topic: str, t_s: float, payload: dict[str, Any], *, schema: str | None = None):
+        """Record `payload` on `topic` at run time `t_s` [s]; never blocks, never raises.
+
+        The schema is `schema` (a name in rover_hil.telemetry.schemas), else the one
+        declared for the topic, else one generated from the first payload.
+        """
+        t_ns = self._t_ns(t_s, topic)
+        if t_ns is None:
+            return
+        try:
+            data = encode(payload)
+        except (TypeError, ValueError) as e:
+            self._reject(f"{topic}: payload not JSON-serialisable ({e})")
+            return
+        self._put(("msg", topic, t_ns, data, schema or schemas.TOPICS.get(topic)))
+
+    def log_pose(
+        self, topic: str, t_s: float, x: float, y: float, yaw: float, frame_id: str = "slope"
+    ) -> None:
+        """A planar pose [m, m, rad] as foxglove.PoseInFrame."""
+        self.log(
+            topic,
+            t_s,
+            {
+                "timestamp": schemas.stamp(max(t_s, 0.0)),
+                "frame_id": frame_id,
+                "pose": {
+                    "position": {"x": float(x), "y": float(y), "z": 0.0},
+                    "orientation": schemas.yaw_quaternion(float(yaw)),
+                },
+            },
+            schema="foxglove.PoseInFrame",
+        )
+
+    def log_transform(
+        self,
+        topic: str,
+        t_s: float,
+        x: float,
+        y: float,
+        yaw: float,
+        parent_frame_id: str = "slope",
+        child_frame_id: str = "base_link",
+    ) -> None:
+        """The body frame in the slope frame [m, m, rad] as foxglove.FrameTransform."""
+        self.log(
+            topic,
+            t_s,
+            {
+                "timestamp": schemas.stamp(max(t_s, 0.0)),
+                "parent_frame_id": parent_frame_id,
+                "child_frame_id": child_frame_id,
+                "translation": {"x": float(x), "y": float(y), "z": 0.0},
+                "rotation": schemas.yaw_quaternion(float(yaw)),
+            },
+            schema="foxglove.FrameTransform",
+        )
+
+    def log_path(
+        self,
+        topic: str,
+        t_s: float,
+        points: np.ndarray,
+        frame_id: str = "slope",
+        entity_id: str = "path",
+        color: tuple[float, float, float, float] = (0.1, 0.4, 1.0, 1.0),
+        thickness_m: float = 0.01,
+    ) -> None:
+        """A polyline (N, 2) [m] as a foxglove.SceneUpdate holding one LinePrimitive."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        r, g, b, a = color
+        line = {
+            "type": 0,  # LINE_STRIP
+            "pose": {
+                "position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+            },
+            "thickness": thickness_m,
+            "scale_invariant": False,
+            "points": [{"x": float(px), "y": float(py), "z": 0.0} for px, py in pts],
+            "color": {"r": r, "g": g, "b": b, "a": a},
+            "colors": [],
+            "indices": [],
+        }
+        stamp = schemas.stamp(max(t_s, 0.0))
+        entity = {
+            "timestamp": stamp,
+            "frame_id": frame_id,
+            "id": entity_id,
+            "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": False,
+            "metadata": [],
+            **{k: [] for k in ("arrows", "cubes", "spheres", "cylinders")},
+            "lines": [line],
+            **{k: [] for k in ("triangles", "texts", "models")},
+        }
+        self.log(topic, t_s, {"deletions": [], "entities": [entity]}, schema="foxglove.SceneUpdate")
+
+    def log_image(self, topic: str, t_s: float, image: np.ndarray, frame_id: str = "camera"):
+        """Every camera_every_n-th frame as a JPEG foxglove.CompressedImage (encoded by the
+        writer thread; the caller only pays for a copy of the array)."""
+        n = self._image_calls.get(topic, 0)
+        self._image_calls[topic] = n + 1
+        if n % self.camera_every_n:
+            return
+        t_ns = self._t_ns(t_s, topic)
+        if t_ns is None:
+            return
+        img = np.asarray(image)
+        if img.dtype != np.uint8 or img.ndim not in (2, 3):
+            self._reject(f"{topic}: image must be uint8 HxW or HxWxC (got {img.dtype} {img.shape})")
+            return
+        self._put(("img", topic, t_ns, img.copy(), frame_id))
+
+    def can_listener(self) -> can.Listener:
+        """A Listener for can.log; add it to the bus's one Notifier (canopen: network.notifier)."""
+        return CanLogListener(self._put_frame)
+
+    def write_config(self, resolved: dict[str, Any]) -> None:
+        """config.yaml, the fully resolved configuration; raises OSError (call before the run)."""
+        text = yaml.safe_dump(resolved, sort_keys=False, default_flow_style=None)
+        _atomic_write(self.run_dir / CONFIG_NAME, text.encode())
+
+    def write_summary(self, summary: dict[str, Any]) -> None:
+        """summary.json, atomically (tmp + rename); a failure sets `error`, never raises."""
+        try:
+            data = json.dumps(_finite(json.loads(encode(summary))), indent=2).encode()
+            _atomic_write(self.run_dir / SUMMARY_NAME, data)
+        except (OSError, TypeError, ValueError) as e:
+            self._fail(f"{SUMMARY_NAME}: {getattr(e, 'strerror', None) or e}")
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Finalise every file; idempotent; safe from a signal handler (see module doc)."""
+        self._closed = True
+        self._stop.set()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                self._fail(f"writer did not finish within {timeout_s:g} s; files may lack a footer")
+
+    def __enter__(self) -> RunRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ caller-side helpers
+    def _t_ns(self, t_s: float, topic: str) -> int | None:
+        if not (isinstance(t_s, int | float | np.floating) and math.isfinite(t_s) and t_s >= 0):
+            self._reject(f"{topic}: time must be finite and >= 0 s (got {t_s!r})")
+            return None
+        return round(float(t_s) * 1e9)
+
+    def _put(self, item: tuple[Any, ...]) -> None:
+        if self.error is not None or self._closed:
+            with self._count_lock:
+                self._dropped += 1
+            return
+        try:
+            self._q.put_nowait(item)
+        except queue.Full:
+            with self._count_lock:
+                self._dropped += 1
+
+    def _put_frame(self, msg: can.Message) -> None:
+        self._put(("can", msg))
+
+    def _reject(self, why: str) -> None:
+        with self._count_lock:
+            self._rejected += 1
+            first = self._rejected == 1
+        if first:  # once: a caller bug repeats every cycle
+            log.error("telemetry rejected a message: %s", why)
+
+    def _fail(self, why: str) -> None:
+        if self.error is None:
+            self.error = why
+            log.error("telemetry stopped: %s", why)
+
+    # ------------------------------------------------------------------ writer thread
+    def _run(self) -> None:
+        next_flush = time.monotonic() + self.flush_interval_s
+        try:
+            while True:
+                timeout = max(0.0, next_flush - time.monotonic())
+                try:
+                    item = self._q.get(timeout=min(timeout, 0.05))
+                except queue.Empty:
+                    item = None
+                if item is not None:
+                    self._handle(item)
+                elif self._stop.is_set():
+                    break  # stop requested and the queue is drained
+                if time.monotonic() >= next_flush:
+                    self._flush()
+                    next_flush = time.monotonic() + self.flush_interval_s
+            self._finish()
+        except Exception as e:  # disk full, I/O error, or a bug: stop writing, say why
+            why = getattr(e, "strerror", None) or str(e) or type(e).__name__
+            self._fail(f"{self.run_dir}: write failed: {why}")
+            self._abandon()
+
+    def _handle(self, item: tuple[Any, ...]) -> None:
+        kind = item[0]
+        if kind == "can":
+            self._candump.write(item[1])
+            self.frames_written += 1
+            return
+        if kind == "img":
+            _, topic, t_ns, img, frame_id = item
+            ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+            if not ok:
+                raise RuntimeError(f"{topic}: JPEG encoding failed")
+            sec, nsec = divmod(t_ns, 1_000_000_000)
+            msg = {
+                "timestamp": {"sec": sec, "nsec": nsec},
+                "frame_id": frame_id,
+                "data": base64.b64encode(jpg.tobytes()).decode("ascii"),
+                "format": "jpeg",
+            }
+            item = ("msg", topic, t_ns, encode(msg), "foxglove.CompressedImage")
+        _, topic, t_ns, data, schema_name = item
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self._register(topic, data, schema_name)
+        self._writer.add_message(channel, log_time=t_ns, data=data, publish_time=t_ns)
+        self.messages_written += 1
+
+    def _register(self, topic: str, data: bytes, schema_name: str | None) -> int:
+        if schema_name in schemas.ALL:
+            schema = schemas.schema_for(schema_name)
+        else:
+            schema = schemas.generated(topic, json.loads(data))
+            schema_name = schema["title"]
+        sid = self._schema_ids.get(schema_name)
+        if sid is None:
+            sid = self._writer.register_schema(schema_name, "jsonschema", schemas.dumps(schema))
+            self._schema_ids[schema_name] = sid
+        cid = self._writer.register_channel(topic, "json", sid)
+        self._channels[topic] = cid
+        return cid
+
+    def _flush(self) -> None:
+        getattr(self._writer, _FINALIZE_CHUNK)()
+        self._mcap_file.flush()
+        self._candump.flush(self._fsync)
+        if self._fsync:
+            _fsync(self._mcap_file)
+
+    def _finish(self) -> None:
+        self._writer.finish()  # closes the last chunk, writes summary and footer
+        self._mcap_file.flush()
+        self._candump.flush(self._fsync)
+        if self._fsync:
+            _fsync(self._mcap_file)
+        self._mcap_file.close()
+        self._candump.close()
+
+    def _abandon(self) -> None:
+        """After a write error: release the files without writing more (best effort)."""
+        for close in (self._mcap_file.close, self._candump.close):
+            try:
+                close()
+            except Exception:  # noqa: BLE001, S110 - the error is already recorded
+                pass
+        # Let blocked-on-nothing callers see a consistent state: discard what is queued.
+        while True:
+            try:
+                self._q.get_nowait()
+            except queue.Empty:
+                break
+            with self._count_lock:
+                self._dropped += 1

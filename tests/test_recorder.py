@@ -1,0 +1,327 @@
+"""RunRecorder: round trips through independent readers, crash safety, full disk, full queue."""
+
+from __future__ import annotations
+
+import errno
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import can
+import cv2
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from rover_hil.telemetry import RunRecorder, read_can_log, read_run
+from rover_hil.telemetry.reader import RunDirError, read_mcap
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _mcap_messages(path: Path) -> list[tuple[str, str, str, int, dict]]:
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        return [
+            (ch.topic, sc.name, ch.message_encoding, m.log_time, json.loads(m.data))
+            for sc, ch, m in reader.iter_messages(log_time_order=True)
+        ]
+
+
+def test_round_trip_through_the_mcap_reader_and_python_can(tmp_path: Path) -> None:
+    rec = RunRecorder(tmp_path / "run", flush_interval_s=0.05, camera_every_n=3)
+    targets = []
+    for i in range(50):
+        t = 0.02 * i
+        rec.log_pose("/rover/pose", t, 0.01 * i, -0.002 * i, 0.1)
+        payload = {"steering_rad": [0.1, 0.1, -0.1, -0.1], "wheel_rate_rad_s": np.full(4, 0.3 + i)}
+        rec.log("/wheels/targets", t, payload)
+        targets.append(payload)
+        rec.log("/my/debug", t, {"k": i, "v": [1.5, float("nan")]})
+    frames = [
+        can.Message(
+            arbitration_id=0x181 + i % 4,
+            data=bytes([i, 255 - i]),
+            is_extended_id=False,
+            timestamp=1700000000.0 + i * 0.001,
+        )  # fmt: skip
+        for i in range(40)
+    ]
+    frames.append(can.Message(arbitration_id=0x701, is_remote_frame=True, is_extended_id=False,
+                              timestamp=1700000001.0))  # fmt: skip
+    listener = rec.can_listener()
+    for f in frames:
+        listener.on_message_received(f)
+    rec.close()
+    assert rec.error is None and rec.dropped == 0 and rec.rejected == 0
+
+    msgs = _mcap_messages(tmp_path / "run" / "telemetry.mcap")
+    by_topic: dict[str, list] = {}
+    for topic, schema, enc, t_ns, data in msgs:
+        assert enc == "json"
+        by_topic.setdefault(topic, []).append((schema, t_ns, data))
+    assert {k: len(v) for k, v in by_topic.items()} == {
+        "/rover/pose": 50, "/wheels/targets": 50, "/my/debug": 50,
+    }  # fmt: skip
+    schema, t_ns, pose = by_topic["/rover/pose"][10]
+    assert schema == "foxglove.PoseInFrame" and t_ns == 200_000_000
+    assert pose["timestamp"] == {"sec": 0, "nsec": 200_000_000}
+    assert pose["pose"]["position"]["x"] == pytest.approx(0.1)
+    q = pose["pose"]["orientation"]
+    assert 2 * np.arctan2(q["z"], q["w"]) == pytest.approx(0.1)
+    assert [d["wheel_rate_rad_s"] for _, _, d in by_topic["/wheels/targets"]] == [
+        list(p["wheel_rate_rad_s"]) for p in targets
+    ]
+    assert by_topic["/my/debug"][3][2] == {"k": 3, "v": [1.5, None]}  # NaN is not JSON
+
+    # every schema is valid JSON and titled with its name (what Foxglove dispatches on)
+    with open(tmp_path / "run" / "telemetry.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    for sc in summary.schemas.values():
+        assert sc.encoding == "jsonschema"
+        assert json.loads(sc.data)["title"] == sc.name
+
+    back = list(can.LogReader(str(tmp_path / "run" / "can.log")))
+    assert len(back) == len(frames)
+    for a, b in zip(frames, back, strict=True):
+        assert (a.arbitration_id, bytes(a.data), a.is_remote_frame, a.is_extended_id) == (
+            b.arbitration_id, bytes(b.data), b.is_remote_frame, b.is_extended_id,
+        )  # fmt: skip
+        assert b.timestamp == pytest.approx(a.timestamp, abs=1e-6)
+
+
+def test_frames_from_a_real_virtual_bus_reach_can_log(tmp_path: Path) -> None:
+    rec = RunRecorder(tmp_path / "run", flush_interval_s=0.05)
+    rx = can.Bus(interface="virtual", channel="rec-test")
+    tx = can.Bus(interface="virtual", channel="rec-test")
+    notifier = can.Notifier(rx, [rec.can_listener()])
+    try:
+        for i in range(20):
+            tx.send(can.Message(arbitration_id=0x200 + i, data=[i] * 8, is_extended_id=False))
+        deadline = time.monotonic() + 5
+        while rec.frames_written < 20 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        notifier.stop()
+        rx.shutdown()
+        tx.shutdown()
+        rec.close()
+    back = list(can.LogReader(str(tmp_path / "run" / "can.log")))
+    assert [m.arbitration_id for m in back] == [0x200 + i for i in range(20)]
+    assert all(bytes(m.data) == bytes([i] * 8) for i, m in enumerate(back))
+
+
+def test_camera_frames_are_thinned_and_decodable(tmp_path: Path) -> None:
+    rec = RunRecorder(tmp_path / "run", camera_every_n=3)
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (48, 64), dtype=np.uint8) for _ in range(10)]
+    for i, img in enumerate(frames):
+        rec.log_image("/camera/image", 0.1 * i, img)
+    rec.close()
+    run = read_run(tmp_path / "run")
+    cam = run.topics["/camera/image"]
+    assert cam.schema == "foxglove.CompressedImage"
+    assert np.allclose(cam.t_s, [0.0, 0.3, 0.6, 0.9])  # calls 0, 3, 6, 9
+    import base64
+
+    jpg = np.frombuffer(base64.b64decode(cam.messages[1]["data"]), np.uint8)
+    back = cv2.imdecode(jpg, cv2.IMREAD_GRAYSCALE)
+    assert back.shape == (48, 64)
+    assert np.mean(np.abs(back.astype(int) - frames[3].astype(int))) < 40  # lossy, same image
+
+
+def test_bad_input_is_counted_not_raised_and_close_is_idempotent(tmp_path: Path) -> None:
+    rec = RunRecorder(tmp_path / "run")
+    rec.log("/x", -1.0, {"a": 1})
+    rec.log("/x", float("nan"), {"a": 1})
+    rec.log("/x", 1.0, {"a": object()})
+    rec.log_image("/camera/image", 0.0, np.zeros((4, 4), np.float32))
+    rec.log("/x", 2.0, {"a": 2})
+    rec.close()
+    rec.close()
+    assert rec.rejected == 4 and rec.error is None
+    assert [m["a"] for m in read_run(tmp_path / "run").topics["/x"].messages] == [2]
+    rec.log("/x", 3.0, {"a": 3})  # after close: dropped, no exception
+    assert rec.dropped == 1
+
+
+def test_config_and_summary_files(tmp_path: Path, config_dir: Path) -> None:
+    from rover_hil import config
+
+    cfg = config.load(config_dir)
+    rec = RunRecorder.from_config(tmp_path / "run", cfg.control.telemetry)
+    rec.write_config(cfg.to_dict())
+    rec.write_summary({"dropped": rec.dropped, "lateral_error_m": np.float64(0.01), "x": np.nan})
+    rec.close()
+    run = read_run(tmp_path / "run")
+    assert run.config == cfg.to_dict()
+    assert run.summary == {"dropped": 0, "lateral_error_m": 0.01, "x": None}
+    assert not list((tmp_path / "run").glob(".*.tmp"))
+
+
+class _Disk(io.BufferedWriter):
+    """A real file whose writes fail with ENOSPC past `budget` bytes, or block on `gate`."""
+
+    def __init__(self, path: Path, budget: int | None = None, gate: threading.Event | None = None):
+        super().__init__(io.FileIO(path, "w"))
+        self.budget = budget
+        self.gate = gate
+        self.armed = False
+
+    def write(self, b: bytes) -> int:  # type: ignore[override]
+        if self.armed and self.gate is not None:
+            self.gate.wait()
+        if self.budget is not None:
+            if len(b) > self.budget:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            self.budget -= len(b)
+        return super().write(b)
+
+
+def test_disk_full_sets_error_and_never_raises_into_the_caller(tmp_path: Path) -> None:
+    disks: list[_Disk] = []
+
+    def opener(path: Path) -> _Disk:
+        disks.append(_Disk(path, budget=20_000 if path.name == "telemetry.mcap" else None))
+        return disks[-1]
+
+    rec = RunRecorder(tmp_path / "run", opener=opener, flush_interval_s=0.02, fsync=False)
+    deadline = time.monotonic() + 10
+    i = 0
+    while rec.error is None and time.monotonic() < deadline:
+        rec.log("/loops/timing", 0.001 * i, {"loop": "sensor", "lateness_ms": 0.1, "exec_ms": i})
+        i += 1
+        if i % 100 == 0:
+            time.sleep(0.01)  # let the writer run into the full disk
+    assert rec.error is not None and "No space left" in rec.error
+    before = rec.dropped
+    for j in range(100):
+        rec.log("/loops/timing", 100.0 + j, {"loop": "sensor"})
+    assert rec.dropped == before + 100
+    rec.close()  # must not raise either
+    assert rec.error is not None
+
+
+def test_full_queue_drops_and_counts_without_blocking(tmp_path: Path) -> None:
+    gate = threading.Event()
+    disks: list[_Disk] = []
+
+    def opener(path: Path) -> _Disk:
+        disks.append(_Disk(path, gate=gate))
+        return disks[-1]
+
+    rec = RunRecorder(tmp_path / "run", opener=opener, queue_size=10, flush_interval_s=0.01,
+                      fsync=False, chunk_size_bytes=64)  # fmt: skip
+    for d in disks:
+        d.armed = True  # from now on the "disk" hangs until the gate opens
+    done = threading.Event()
+
+    def producer() -> None:
+        for i in range(200):
+            rec.log("/x", 0.01 * i, {"i": i})
+        done.set()
+
+    th = threading.Thread(target=producer)
+    th.start()
+    finished = done.wait(10)  # a blocking log() would hang here until the gate opened
+    gate.set()
+    th.join()
+    assert finished, "log() blocked on a stalled disk"
+    rec.close()
+    n = len(_mcap_messages(tmp_path / "run" / "telemetry.mcap"))
+    assert rec.dropped >= 200 - 10 - 2  # the queue, plus what the writer held
+    assert n + rec.dropped == 200
+
+
+CHILD = textwrap.dedent(
+    """
+    import json, signal, sys, time
+    import can
+    from pathlib import Path
+    from rover_hil.telemetry import RunRecorder
+    rec = RunRecorder(Path(sys.argv[1]), flush_interval_s=float(sys.argv[2]))
+    lst = rec.can_listener()
+    n = 0
+    def stop(signum, frame):
+        rec.close()
+        print(json.dumps({"logged": n, "dropped": rec.dropped, "error": rec.error}), flush=True)
+        sys.exit(0)
+    signal.signal(signal.SIGTERM, stop)
+    t0 = time.monotonic()
+    print("started", flush=True)
+    while True:
+        t = time.monotonic() - t0
+        rec.log("/seq", t, {"i": n})
+        lst.on_message_received(can.Message(arbitration_id=0x181, data=n.to_bytes(4, "little"),
+                                            is_extended_id=False, timestamp=t))
+        n += 1
+        time.sleep(0.005)
+    """
+)
+
+
+def _start_child(tmp_path: Path, flush_s: float) -> tuple[subprocess.Popen, float]:
+    script = tmp_path / "child.py"
+    script.write_text(CHILD)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(tmp_path / "run"), str(flush_s)],
+        stdout=subprocess.PIPE, text=True, env=env,
+    )  # fmt: skip
+    assert proc.stdout.readline().strip() == "started"
+    return proc, time.monotonic()
+
+
+def test_sigkill_leaves_everything_older_than_one_second_readable(tmp_path: Path) -> None:
+    proc, t_start = _start_child(tmp_path, flush_s=0.25)
+    time.sleep(3.0)
+    t_kill = time.monotonic() - t_start  # child run time at the kill, give or take ms
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(10)
+    proc.stdout.close()
+
+    records, complete = read_mcap(tmp_path / "run" / "telemetry.mcap")
+    assert not complete
+    seq = [json.loads(d)["i"] for topic, _, _, d in records if topic == "/seq"]
+    t_last = max(t for _, _, t, _ in records) * 1e-9
+    assert seq == list(range(len(seq)))  # a contiguous prefix, nothing lost in between
+    assert t_last >= t_kill - 1.0
+    frames = read_can_log(tmp_path / "run" / "can.log")
+    ids = [int.from_bytes(f.data, "little") for f in frames]
+    assert ids == list(range(len(ids)))
+    assert frames[-1].timestamp >= t_kill - 1.0
+    run = read_run(tmp_path / "run")
+    assert not run.complete and len(run.topics["/seq"]) == len(seq)
+
+
+def test_sigterm_finalises_every_file(tmp_path: Path) -> None:
+    proc, _ = _start_child(tmp_path, flush_s=0.5)
+    time.sleep(1.5)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0
+    report = json.loads(out.strip().splitlines()[-1])
+    assert report["error"] is None
+    msgs = _mcap_messages(tmp_path / "run" / "telemetry.mcap")  # needs the footer
+    assert len(msgs) == report["logged"] - report["dropped"] > 50
+    frames = list(can.LogReader(str(tmp_path / "run" / "can.log")))
+    assert len(frames) == len(msgs)
+
+
+def test_reader_refuses_what_is_not_a_run(tmp_path: Path) -> None:
+    with pytest.raises(RunDirError, match="no such run directory"):
+        read_run(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(RunDirError, match="no telemetry.mcap"):
+        read_run(tmp_path / "empty")
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "telemetry.mcap").write_bytes(b"hello world, not mcap")
+    with pytest.raises(RunDirError, match="not an MCAP file"):
+        read_run(tmp_path / "bad")
