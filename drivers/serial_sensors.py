@@ -1,0 +1,271 @@
+"""Async-facing readers of the serial yaw gyro and inclinometer.
+
+One reader thread per port does blocking pyserial reads with a short timeout (so the event
+loop never blocks on serial I/O; pyserial-asyncio 0.6 does, see docs/facts.md), feeds the
+bytes to the pure decoder of drivers/serial_frames.py, stamps samples with time.monotonic()
+on receipt, keeps the latest one and wakes asyncio waiters with call_soon_threadsafe.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from typing import Any, Generic, TypeVar
+
+import serial
+
+from drivers.serial_frames import (
+    Decoder,
+    GyroDecoder,
+    GyroSample,
+    InclinometerDecoder,
+    InclinometerSample,
+)
+from rover_hil.errors import ConfigError
+
+__all__ = [
+    "GyroSample",
+    "InclinometerSample",
+    "SerialSensor",
+    "open_gyro",
+    "open_inclinometer",
+]
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+# Bounds how long close() waits for the reader thread and how often it re-checks its stop
+# flag; it adds no latency to data (a read returns as soon as a byte has arrived).
+READ_TIMEOUT_S = 0.02
+# After a read error (device unplugged, pty master gone), wait this long before retrying so
+# a dead port does not spin a core.
+RETRY_DELAY_S = 0.1
+
+
+class SerialSensor(Generic[T]):
+    """Reader of one serial sensor port with one decoder.
+
+    `port` is a device path or pyserial URL (opened and owned here) or an already open
+    pyserial object such as a `loop://` port (borrowed: its timeout is set, it is not
+    closed). Samples are timestamped with time.monotonic() when the read that completed
+    them returned; several frames in one read share that stamp.
+    """
+
+    def __init__(
+        self,
+        port: str | serial.SerialBase,
+        baud: int,
+        decoder: Decoder[T],
+        name: str,
+        *,
+        read_timeout_s: float = READ_TIMEOUT_S,
+    ) -> None:
+        if baud <= 0:
+            raise ConfigError(f"{name}: baud must be > 0 (got {baud})")
+        self.name = name
+        self._decoder = decoder
+        self._read_timeout_s = read_timeout_s
+        self._own = isinstance(port, str)
+        self._port_name = port if isinstance(port, str) else str(getattr(port, "port", port))
+        self._baud = baud
+        if isinstance(port, str):
+            self._ser: serial.SerialBase | None = self._open(port)
+        else:
+            self._ser = port
+            self._ser.timeout = read_timeout_s
+        self._lock = threading.Lock()
+        self._latest: T | None = None
+        self._count = 0
+        self._read_errors = 0
+        self._last_error = ""
+        self._waiters: list[tuple[asyncio.AbstractEventLoop, asyncio.Future[None]]] = []
+        self._stop = threading.Event()
+        self._closed = False
+        self._thread: threading.Thread | None = None
+
+    def _open(self, port: str) -> serial.SerialBase:
+        try:
+            return serial.serial_for_url(port, baudrate=self._baud, timeout=self._read_timeout_s)
+        except (serial.SerialException, OSError, ValueError) as e:
+            raise ConfigError(f"{self.name}: cannot open serial port {port!r}: {e}") from None
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> SerialSensor[T]:
+        """Start the reader thread (idempotent); returns self."""
+        if self._closed:
+            raise RuntimeError(f"{self.name}: sensor is closed")
+        if self._thread is None:
+            self._thread = threading.Thread(
+                target=self._run, name=f"serial-{self.name}", daemon=True
+            )
+            self._thread.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the reader, close the port if owned, wake every waiter (they get None)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        ser = self._ser
+        if ser is not None and hasattr(ser, "cancel_read"):
+            try:
+                ser.cancel_read()  # wake a blocked read at once
+            except Exception:  # best effort: the read timeout ends the thread anyway
+                pass
+        if self._thread is not None:
+            self._thread.join(timeout=max(1.0, 20 * self._read_timeout_s))
+            if self._thread.is_alive():
+                log.warning("%s: reader thread did not stop", self.name)
+        if self._own and ser is not None:
+            ser.close()
+        self._wake_all()
+
+    def __enter__(self) -> SerialSensor[T]:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # ------------------------------------------------------------------ reader thread
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            ser = self._ser
+            try:
+                if ser is None or not ser.is_open:
+                    raise serial.SerialException("port is closed")
+                data = ser.read(ser.in_waiting or 1)
+            except (serial.SerialException, OSError, TypeError) as e:
+                # TypeError: pyserial can raise it when the port is closed under a read.
+                if self._stop.is_set():
+                    break
+                self._on_read_error(e)
+                continue
+            if not data:
+                continue
+            rx_time = time.monotonic()
+            with self._lock:
+                samples = self._decoder.feed(data, rx_time)
+                if not samples:
+                    continue
+                self._latest = samples[-1]
+                self._count += len(samples)
+                waiters, self._waiters = self._waiters, []
+            for loop, fut in waiters:
+                self._wake(loop, fut)
+
+    def _on_read_error(self, e: BaseException) -> None:
+        with self._lock:
+            self._read_errors += 1
+            first = self._last_error != str(e)
+            self._last_error = str(e)
+        if first:
+            log.warning("%s: read error on %s: %s", self.name, self._port_name, e)
+        self._stop.wait(RETRY_DELAY_S)
+        if self._own and not self._stop.is_set():
+            # A path we opened: the device may come back (USB replug, simulator restart).
+            try:
+                if self._ser is not None:
+                    self._ser.close()
+                self._ser = self._open(self._port_name)
+            except ConfigError:
+                pass
+
+    @staticmethod
+    def _wake(loop: asyncio.AbstractEventLoop, fut: asyncio.Future[None]) -> None:
+        def _set() -> None:
+            if not fut.done():
+                fut.set_result(None)
+
+        try:
+            loop.call_soon_threadsafe(_set)
+        except RuntimeError:
+            pass  # that loop is closed: nobody is waiting any more
+
+    def _wake_all(self) -> None:
+        with self._lock:
+            waiters, self._waiters = self._waiters, []
+        for loop, fut in waiters:
+            self._wake(loop, fut)
+
+    # ------------------------------------------------------------------ consumers
+    def latest(self) -> T | None:
+        with self._lock:
+            return self._latest
+
+    @property
+    def count(self) -> int:
+        """Samples received so far."""
+        with self._lock:
+            return self._count
+
+    def snapshot(self) -> tuple[int, T | None]:
+        """(count, latest) read together."""
+        with self._lock:
+            return self._count, self._latest
+
+    async def wait_newer(self, after_count: int, timeout_s: float) -> T | None:
+        """The latest sample once more than `after_count` samples have arrived, or None on
+        timeout or close."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while True:
+            with self._lock:
+                if self._count > after_count:
+                    return self._latest
+                if self._closed:
+                    return None
+                fut: asyncio.Future[None] = loop.create_future()
+                entry = (loop, fut)
+                self._waiters.append(entry)
+            remaining = deadline - loop.time()
+            try:
+                if remaining <= 0:
+                    return None
+                await asyncio.wait_for(fut, remaining)
+            except TimeoutError:
+                pass
+            finally:
+                with self._lock:
+                    if entry in self._waiters:
+                        self._waiters.remove(entry)
+            if loop.time() >= deadline:
+                with self._lock:
+                    return self._latest if self._count > after_count else None
+
+    def stale(self, now: float, max_age_s: float) -> bool:
+        """True if nothing has arrived for more than max_age_s (on the monotonic clock)."""
+        latest = self.latest()
+        return latest is None or now - latest.rx_time > max_age_s  # type: ignore[attr-defined]
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        """Decoder counters (frames, crc_errors, framing_errors, gaps, resyncs,
+        garbage_bytes, bytes, and for the gyro lost/duplicates) plus samples and
+        read_errors."""
+        with self._lock:
+            out: dict[str, Any] = dict(self._decoder.stats())
+            out["samples"] = self._count
+            out["read_errors"] = self._read_errors
+            return out
+
+
+def open_gyro(
+    port_or_serial: str | serial.SerialBase, baud: int, *, name: str = "gyro"
+) -> SerialSensor[GyroSample]:
+    """A started reader of the binary yaw gyro (docs/protocol.md, "Serial: yaw gyro")."""
+    return SerialSensor(port_or_serial, baud, GyroDecoder(), name).start()
+
+
+def open_inclinometer(
+    port_or_serial: str | serial.SerialBase, baud: int, *, name: str = "inclinometer"
+) -> SerialSensor[InclinometerSample]:
+    """A started reader of the ASCII inclinometer (docs/protocol.md, "Serial: inclinometer")."""
+    return SerialSensor(port_or_serial, baud, InclinometerDecoder(), name).start()

@@ -1,0 +1,270 @@
+"""The far end of the two serial lines: an emulated yaw gyro, an emulated dual-axis
+inclinometer, and the link that carries their bytes (a real kernel pty, or pyserial's
+in-process `loop://` port for fast tests).
+
+Emulators only make bytes from the simulated truth at a given simulated time; they hold
+no clock, so the same code serves real time and accelerated lockstep. Pacing at the baud's
+byte rate is the link's job and is switched on only in real time.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import math
+import os
+import queue
+import threading
+import time
+import tty
+from typing import Literal
+
+import numpy as np
+import serial
+
+from drivers.serial_frames import (
+    BITS_PER_BYTE,
+    GYRO_STATUS_SATURATED,
+    GYRO_STATUS_VALID,
+    encode_gyro,
+    encode_inclinometer,
+)
+from rover_hil.config import Config
+
+
+class GyroEmulator:
+    """Vibrating-structure yaw gyro: measured = true + bias(t) + white noise, clipped to the
+    range. The bias starts at `bias_deg_s` and random-walks with `bias_drift`; the white
+    noise per sample is noise_density * sqrt(rate_hz) (rate averaged over one sample
+    period, the usual discretisation of an angle random walk)."""
+
+    def __init__(self, cfg: Config, rng: np.random.Generator) -> None:
+        m = cfg.sim.sensors.gyro
+        self._rng = rng
+        self._bias_deg_s = m.bias_deg_s
+        self._drift = m.bias_drift_deg_s_per_sqrt_s
+        self._sigma_deg_s = m.noise_density_deg_s_per_sqrt_hz * math.sqrt(cfg.sensors.gyro.rate_hz)
+        self._range = m.range_deg_s
+        self._seq = 0
+        self._t_last: float | None = None
+
+    @property
+    def bias_rad_s(self) -> float:
+        """The current bias (ground truth for evaluation; never sent on the wire as such)."""
+        return math.radians(self._bias_deg_s)
+
+    def measure(self, t_s: float, true_yaw_rate_rad_s: float) -> tuple[float, int]:
+        """(measured rate in deg/s, status byte) at simulated time t_s; advances the bias."""
+        if self._t_last is not None and t_s > self._t_last:
+            dt = t_s - self._t_last
+            self._bias_deg_s += self._drift * math.sqrt(dt) * float(self._rng.standard_normal())
+        self._t_last = t_s
+        value = (
+            math.degrees(true_yaw_rate_rad_s)
+            + self._bias_deg_s
+            + self._sigma_deg_s * float(self._rng.standard_normal())
+        )
+        status = GYRO_STATUS_VALID
+        if abs(value) > self._range:
+            value = math.copysign(self._range, value)
+            status |= GYRO_STATUS_SATURATED
+        return value, status
+
+    def frame(self, t_s: float, true_yaw_rate_rad_s: float) -> bytes:
+        """The next binary frame (docs/protocol.md, "Serial: yaw gyro")."""
+        value, status = self.measure(t_s, true_yaw_rate_rad_s)
+        out = encode_gyro(self._seq, status, value)
+        self._seq = (self._seq + 1) & 0xFF
+        return out
+
+
+class InclinometerEmulator:
+    """Dual-axis inclinometer: each axis = true angle + white noise, quantised to the
+    configured resolution; X is roll (left side up > 0), Y is pitch (nose up > 0)."""
+
+    def __init__(self, cfg: Config, rng: np.random.Generator) -> None:
+        m = cfg.sim.sensors.inclinometer
+        self._rng = rng
+        self._noise = m.noise_deg
+        self._res = m.resolution_deg
+
+    def measure(self, t_s: float, roll_rad: float, pitch_rad: float) -> tuple[float, float]:
+        """(X, Y) in degrees as the device would output them."""
+        n = self._rng.standard_normal(2) * self._noise
+        x = math.degrees(roll_rad) + float(n[0])
+        y = math.degrees(pitch_rad) + float(n[1])
+        return round(x / self._res) * self._res, round(y / self._res) * self._res
+
+    def frame(self, t_s: float, roll_rad: float, pitch_rad: float) -> bytes:
+        """The next ASCII line (docs/protocol.md, "Serial: inclinometer")."""
+        return encode_inclinometer(*self.measure(t_s, roll_rad, pitch_rad))
+
+
+class SerialLink:
+    """The simulator's end of one serial line.
+
+    mode="pty": a kernel pty pair in raw mode; the bridge opens `path` (= `bridge_end`) with
+    pyserial. mode="inprocess" (alias "loop"): a pyserial `loop://` port; the bridge reads
+    the very object `bridge_end` (`path` is None). With pace=True, bytes leave at baud / 10 bytes per second (8N1) from a
+    writer thread, as on a real UART (a pty delivers instantly otherwise); write() never
+    blocks the caller. If the reader is not draining and the kernel or loop buffer is
+    full, bytes are dropped and counted in `overrun_bytes`, like a UART overrun.
+
+    Faults: set_dropout(True) silences the device (its writes are dropped);
+    inject_garbage(n, rng) sends n random bytes now; set_garbage(n, rng) prefixes n random
+    bytes to every write until set_garbage(0).
+    """
+
+    def __init__(
+        self,
+        mode: Literal["pty", "loop", "inprocess"] = "pty",
+        *,
+        baud: int,
+        pace: bool = False,
+        name: str = "serial",
+    ) -> None:
+        if baud <= 0:
+            raise ValueError(f"{name}: baud must be > 0 (got {baud})")
+        self.name = name
+        kind = "loop" if mode == "inprocess" else mode
+        self.kind = kind
+        self.baud = baud
+        self.pace = pace
+        self.byte_time_s = BITS_PER_BYTE / baud
+        self.bytes_written = 0
+        self.dropped_bytes = 0  # silenced by a dropout
+        self.overrun_bytes = 0  # lost because the far end's buffer was full
+        self._dropout = False
+        self._garbage_n = 0
+        self._garbage_rng: np.random.Generator | None = None
+        self._closed = False
+        self._stopping = False  # tells the pacer to abandon its backlog
+        self._lock = threading.Lock()
+        self.path: str | None = None
+        if kind == "pty":
+            self._master, self._slave = os.openpty()
+            tty.setraw(self._slave)  # no echo, no CR/LF mapping, no signals from 0x03
+            flags = fcntl.fcntl(self._master, fcntl.F_GETFL)
+            fcntl.fcntl(self._master, fcntl.F_SETFL, flags | os.O_NONBLOCK)
+            self.path = os.ttyname(self._slave)
+            self.bridge_end: str | serial.SerialBase = self.path
+        elif kind == "loop":
+            self._loop = serial.serial_for_url("loop://", baudrate=baud, timeout=0.05)
+            self.bridge_end = self._loop
+        else:
+            raise ValueError(f"{name}: link mode must be 'pty' or 'inprocess' (got {mode!r})")
+        self._queue: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self._pacer: threading.Thread | None = None
+        if pace:
+            self._pacer = threading.Thread(target=self._pace_loop, name=f"pace-{name}", daemon=True)
+            self._pacer.start()
+
+    # ------------------------------------------------------------------ faults
+    def set_dropout(self, active: bool) -> None:
+        self._dropout = bool(active)
+
+    @property
+    def dropout(self) -> bool:
+        return self._dropout
+
+    def set_garbage(self, n_bytes_per_write: int, rng: np.random.Generator | None = None) -> None:
+        if n_bytes_per_write < 0:
+            raise ValueError(f"{self.name}: garbage bytes per write must be >= 0")
+        if n_bytes_per_write and rng is None:
+            raise ValueError(f"{self.name}: set_garbage needs an rng")
+        self._garbage_n = n_bytes_per_write
+        self._garbage_rng = rng
+
+    def inject_garbage(self, n_bytes: int, rng: np.random.Generator) -> None:
+        self._send(rng.integers(0, 256, n_bytes, dtype=np.uint8).tobytes())
+
+    # ------------------------------------------------------------------ data
+    def write(self, data: bytes) -> None:
+        """Send one frame (or any bytes) as the device would."""
+        if self._dropout:
+            self.dropped_bytes += len(data)
+            return
+        if self._garbage_n and self._garbage_rng is not None:
+            g = self._garbage_rng.integers(0, 256, self._garbage_n, dtype=np.uint8).tobytes()
+            data = g + data
+        self._send(data)
+
+    def _send(self, data: bytes) -> None:
+        if self._closed or not data:
+            return
+        if self.pace:
+            self._queue.put(bytes(data))
+        else:
+            self._emit(data)
+
+    def _emit(self, data: bytes) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            if self.kind == "pty":
+                view = memoryview(data)
+                while view:
+                    try:
+                        n = os.write(self._master, view)
+                    except BlockingIOError:
+                        self.overrun_bytes += len(view)
+                        return
+                    except OSError as e:
+                        if e.errno == errno.EIO:  # no reader side at all
+                            self.overrun_bytes += len(view)
+                            return
+                        raise
+                    self.bytes_written += n
+                    view = view[n:]
+            else:
+                room = self._loop.buffer_size - self._loop.in_waiting
+                if len(data) > room:
+                    self.overrun_bytes += len(data) - max(room, 0)
+                    data = data[: max(room, 0)]
+                if data:
+                    self._loop.write(data)
+                    self.bytes_written += len(data)
+
+    def _pace_loop(self) -> None:
+        # The line is busy until `free_at`; byte k of a chunk has fully arrived at
+        # start + (k + 1) * byte_time. Emit every byte that is due, then sleep to the next.
+        free_at = 0.0
+        while True:
+            chunk = self._queue.get()
+            if chunk is None or self._stopping:
+                return
+            start = max(time.monotonic(), free_at)
+            sent = 0
+            while sent < len(chunk):
+                now = time.monotonic()
+                due = min(len(chunk), int((now - start) / self.byte_time_s))
+                if due > sent:
+                    self._emit(chunk[sent:due])
+                    sent = due
+                    continue
+                time.sleep(max(0.0, start + (sent + 1) * self.byte_time_s - now))
+                if self._stopping:
+                    return
+            free_at = start + len(chunk) * self.byte_time_s
+
+    def close(self) -> None:
+        """Stop the pacer and release the pty or loop port; idempotent."""
+        if self._closed:
+            return
+        self._stopping = True
+        if self._pacer is not None:
+            self._queue.put(None)
+            self._pacer.join(timeout=2.0)
+        with self._lock:
+            self._closed = True
+            if self.kind == "pty":
+                os.close(self._master)
+                os.close(self._slave)
+            else:
+                self._loop.close()
+
+    def __enter__(self) -> SerialLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
