@@ -1,0 +1,71 @@
+"""`rover-hil diagram`: table, JSON, plot, exit codes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from rover_hil import cli
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_json_output_schema(capsys) -> None:
+    assert cli.main(["diagram", "--slope", "10", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["slope_deg"] == 10 and out["soil"] == "toyoura"
+    assert [w["id"] for w in out["wheels"]] == [1, 2, 3, 4]
+    assert [w["name"] for w in out["wheels"]][0] == "front-left"
+    loads = [w["normal_load_n"] for w in out["wheels"]]
+    assert sum(loads) == __import__("pytest").approx(13.5 * 9.81 * np.cos(np.deg2rad(10)), rel=1e-3)
+    for w in out["wheels"]:
+        assert set(w) == {
+            "id",
+            "name",
+            "normal_load_n",
+            "required_cornering_n",
+            "steering_deg",
+            "slip_ratio",
+        }
+        assert 0 < w["steering_deg"] < 30 and 0 < w["slip_ratio"] < 1
+
+
+def test_table_has_paper_column_at_paper_slopes(capsys) -> None:
+    assert cli.main(["diagram", "--slope", "5"]) == 0
+    text = capsys.readouterr().out
+    assert "paper" in text and "6.7" in text and "distance from each target" in text
+    assert cli.main(["diagram", "--slope", "7"]) == 0
+    assert "paper" not in capsys.readouterr().out.splitlines()[1]
+
+
+def test_unreachable_soil_exits_1_with_messages(capsys) -> None:
+    assert cli.main(["diagram", "--slope", "10", "--soil", "toyoura-table1", "--json"]) == 1
+    out = json.loads(capsys.readouterr().out)
+    assert all(w["steering_deg"] is None and w["slip_ratio"] is None for w in out["wheels"])
+    assert len(out["messages"]) == 4
+
+
+def test_plot_written(tmp_path: Path, capsys) -> None:
+    png = tmp_path / "d.png"
+    assert cli.main(["diagram", "--slope", "10", "--plot", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_exit_codes_via_subprocess() -> None:
+    # python -m rover_hil.cli: the same entry point as the rover-hil script.
+    def run(*a: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, "-m", "rover_hil.cli", *a], capture_output=True, text=True, cwd=ROOT
+        )
+
+    ok = run("diagram", "--slope", "5", "--json")
+    assert ok.returncode == 0, ok.stderr
+    assert json.loads(ok.stdout)["wheels"][0]["id"] == 1
+    bad = run("diagram", "--slope", "80")
+    assert bad.returncode == 2 and "--slope" in bad.stderr and len(bad.stderr.splitlines()) == 1
+    nosoil = run("diagram", "--slope", "5", "--soil", "no-such-soil")
+    assert nosoil.returncode == 2 and "file not found" in nosoil.stderr
