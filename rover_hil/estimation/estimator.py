@@ -1,0 +1,326 @@
+"""State estimation for the slope traversal controls: pose, body velocity, slips, slope.
+
+One `Estimator.update(frame)` per 50 Hz sensor cycle. Pure and deterministic: time enters
+only through `frame.dt_s`. The fusion is a complementary filter (docs/control.md, section
+"Estimator"), chosen over a Kalman filter because every sensor here measures a different
+state and the only cross-sensor redundancy is the yaw (gyro vs VO dyaw):
+
+- yaw: the gyro rate less a bias estimate, integrated. A second yaw is integrated from the
+  VO dyaw alone; at each good VO increment the gap e = yaw - yaw_vo corrects the yaw by a
+  small share (yaw_correction_gain, P) and the gyro bias (I, slow mode about
+  bias_time_constant_s), so a constant gyro bias leaves no lasting yaw error. The gyro
+  dominates the yaw in the short term, VO (a weak correction) in the long term.
+- position: each good VO increment (dx, dy), expressed in the body frame of the previous
+  camera frame, is rotated by the fused yaw at that frame and added to the position of that
+  frame (integrated in the slope frame); between VO frames the position is predicted with
+  the body velocity.
+- body velocity: VO increment / its time span, low-passed (velocity_time_constant_s).
+- VO dropout (no good increment for vo_timeout_s): dead reckoning from encoders and gyro,
+  each wheel's ground speed being r w (1 - s) with its last slip ratio and slip angle;
+  slips are frozen at their last values; flagged "vo_stale".
+- wheel velocities: the rigid twist (vbx, vby, yaw rate) at each wheel (kinematics), turned
+  into the wheel's steered frame; slip angle and slip ratio per eqs 12-13, beta0 per eq 14.
+- standstill (body speed and every wheel's r|w| below standstill_speed_m_s): every slip is
+  defined 0 and "standstill" flagged; a moving wheel on a still body keeps its slip ratio
+  (spinning in place is slip 1), with slip angles 0 (no direction of motion).
+- slope: from roll and pitch (kinematics.slope_from_roll_pitch), low-passed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rover_hil.config import EstimatorConfig, RoverConfig
+from rover_hil.physics import kinematics
+
+# Braking-regime dead reckoning divides by (1 + s); a locked, sliding wheel (s -> -1) says
+# nothing about ground speed, so 1 + s is held at 0.1 or more (numerical guard).
+_MIN_BRAKE_DENOM = 0.1
+
+
+@dataclass(frozen=True)
+class VOIncrement:
+    """One visual odometry result: motion between two consecutive camera frames."""
+
+    dx_m: float  # translation in the body frame of the previous camera frame
+    dy_m: float
+    dyaw_rad: float
+    confidence: float  # 0..1
+    ok: bool
+    span_s: float | None = None  # time between the two frames; None: since the previous VO
+
+
+@dataclass(frozen=True)
+class SensorFrame:
+    """The inputs of one 50 Hz sensor cycle. Missing sensors are None."""
+
+    dt_s: float
+    steering_rad: np.ndarray  # (4,) measured steering angles
+    wheel_rate_rad_s: np.ndarray  # (4,) measured wheel angular rates (encoders)
+    gyro_yaw_rate_rad_s: float | None = None
+    roll_rad: float | None = None
+    pitch_rad: float | None = None
+    vo: VOIncrement | None = None  # a new VO increment this cycle, if any
+
+
+@dataclass(frozen=True)
+class Estimate:
+    t_s: float  # sum of dt_s since the start
+    x_m: float
+    y_m: float
+    yaw_rad: float  # theta0, slope frame
+    vbx_m_s: float  # body-frame velocity of the CG
+    vby_m_s: float
+    yaw_rate_rad_s: float  # bias-corrected gyro
+    speed_m_s: float  # |v| of the CG
+    beta0_rad: float  # vehicle slip angle, eq 14
+    wheel_slip_ratio: np.ndarray  # (4,) eqs 12-13
+    wheel_slip_angle: np.ndarray  # (4,) eq 13 form, wheel frame
+    wheel_velocity_m_s: np.ndarray  # (4, 2) wheel-frame (vx, vy) of the rigid twist
+    slope_rad: float
+    roll_rad: float
+    pitch_rad: float
+    gyro_bias_rad_s: float
+    steering_rad: np.ndarray  # (4,) measured, passed through
+    wheel_rate_rad_s: np.ndarray  # (4,) measured, passed through
+    vo_age_s: float  # time since the last good VO increment
+    dead_reckoned_m: float  # distance travelled without VO (quality: 0 while VO is good)
+    flags: tuple[str, ...] = field(default=())  # vo_stale, standstill, gyro_missing, ...
+
+    @property
+    def vo_stale(self) -> bool:
+        return "vo_stale" in self.flags
+
+    @property
+    def standstill(self) -> bool:
+        return "standstill" in self.flags
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-serialisable form (floats and lists)."""
+        out: dict[str, object] = {}
+        for k, v in self.__dict__.items():
+            if isinstance(v, np.ndarray):
+                out[k] = v.tolist()
+            elif isinstance(v, tuple):
+                out[k] = list(v)
+            else:
+                out[k] = v
+        return out
+
+
+def _rot(yaw: float) -> np.ndarray:
+    """2x2 body -> slope rotation (kinematics.rotation for one scalar, without its stacking
+    overhead: this runs 50 times a second)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+def _vec4(value: object, name: str) -> np.ndarray:
+    a = np.array(value, dtype=float)  # a copy: the estimate must not alias the caller's array
+    if a.shape != (4,):
+        raise ValueError(f"sensor frame {name}: must have 4 values (got shape {a.shape})")
+    if not np.isfinite(a).all():
+        raise ValueError(f"sensor frame {name}: must be finite (got {a.tolist()})")
+    return a
+
+
+def _finite_or_none(value: float | None, name: str) -> float | None:
+    if value is None:
+        return None
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"sensor frame {name}: must be finite or absent (got {value!r})")
+    return v
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """Read-only view; callers pass arrays nobody else holds."""
+    a = np.asarray(a, dtype=float).view()
+    a.setflags(write=False)
+    return a
+
+
+class Estimator:
+    """The complementary filter described in the module docstring."""
+
+    def __init__(
+        self,
+        rover: RoverConfig,
+        initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        *,
+        params: EstimatorConfig,
+    ) -> None:
+        self.rover = rover
+        self.p = params
+        self._initial = tuple(float(v) for v in initial_pose)
+        self.reset()
+
+    def reset(self) -> None:
+        x, y, yaw = self._initial
+        self._t = 0.0
+        self._xy = np.array([x, y])
+        self._yaw = yaw
+        self._bias = 0.0
+        self._v = np.zeros(2)  # body velocity
+        self._rate = 0.0
+        self._vo_rate = 0.0  # yaw rate of the last good VO increment (gyro fallback)
+        self._anchor_xy = self._xy.copy()  # pose at the previous camera frame
+        self._anchor_yaw = yaw
+        self._yaw_vo = yaw  # yaw integrated from VO dyaw alone (the yaw reference)
+        self._since_vo = 0.0  # time since the previous VO increment (good or not)
+        # The camera's chain starts at the initial pose: its first increment is from there.
+        self._vo_age = 0.0
+        self._dr = 0.0
+        self._slope: float | None = None
+        self._roll = 0.0
+        self._pitch = 0.0
+        self._s = np.zeros(4)
+        self._beta = np.zeros(4)
+
+    # ------------------------------------------------------------------ one cycle
+    def update(self, frame: SensorFrame) -> Estimate:
+        dt = float(frame.dt_s)
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"sensor frame dt_s: must be a finite number > 0 (got {frame.dt_s!r})")
+        steer = _vec4(frame.steering_rad, "steering_rad")
+        wrate = _vec4(frame.wheel_rate_rad_s, "wheel_rate_rad_s")
+        gyro = _finite_or_none(frame.gyro_yaw_rate_rad_s, "gyro_yaw_rate_rad_s")
+        roll = _finite_or_none(frame.roll_rad, "roll_rad")
+        pitch = _finite_or_none(frame.pitch_rad, "pitch_rad")
+        flags: list[str] = []
+        p = self.p
+        geom = self.rover.geometry
+        r = self.rover.wheel.radius_m
+
+        self._t += dt
+        self._since_vo += dt
+        self._vo_age += dt
+
+        # Yaw: the gyro, or without it the last VO yaw rate.
+        if gyro is not None:
+            self._rate = gyro - self._bias
+        else:
+            self._rate = self._vo_rate
+            flags.append("gyro_missing")
+        self._yaw += self._rate * dt
+
+        vo = frame.vo
+        stale_before = self._vo_age > p.vo_timeout_s
+        if vo is not None:
+            span = float(vo.span_s) if vo.span_s is not None else self._since_vo
+            good = (
+                bool(vo.ok)
+                and float(vo.confidence) >= p.vo_min_confidence
+                and all(math.isfinite(float(v)) for v in (vo.dx_m, vo.dy_m, vo.dyaw_rad))
+                and span > 0
+            )
+            if good and not stale_before:
+                # PI complementary filter on yaw: the VO-integrated yaw is the reference,
+                # the gap corrects the yaw (P) and the gyro bias (I); with gain g per VO
+                # frame the bias loop's slow mode has about bias_time_constant_s.
+                self._yaw_vo += float(vo.dyaw_rad)
+                if gyro is not None:
+                    e = self._yaw - self._yaw_vo
+                    g = p.yaw_correction_gain
+                    self._yaw -= g * e
+                    self._bias += g * e / p.bias_time_constant_s
+                else:
+                    self._yaw = self._yaw_vo
+                d = np.array([float(vo.dx_m), float(vo.dy_m)])
+                self._xy = self._anchor_xy + _rot(self._anchor_yaw) @ d
+                a = span / (p.velocity_time_constant_s + span)
+                self._v = self._v + a * (d / span - self._v)
+                self._vo_rate = float(vo.dyaw_rad) / span
+                self._vo_age = 0.0
+                self._dr = 0.0
+            else:
+                # A bad increment, or the first good one after a gap (its previous frame is
+                # not the one the pose was anchored at): the VO chain restarts from here.
+                self._yaw_vo = self._yaw
+                if good:
+                    self._vo_age = 0.0
+            # Every camera frame becomes the anchor of the next increment.
+            self._anchor_xy = self._xy.copy()
+            self._anchor_yaw = self._yaw
+            self._since_vo = 0.0
+
+        stale = self._vo_age > p.vo_timeout_s
+        if stale:
+            flags.append("vo_stale")
+            self._v = self._dead_reckoning_velocity(steer, wrate)
+        if vo is None or stale:
+            step = _rot(self._yaw) @ self._v * dt
+            self._xy = self._xy + step
+            if stale:
+                self._dr += float(np.hypot(*step))
+
+        vbx, vby = float(self._v[0]), float(self._v[1])
+        speed = math.hypot(vbx, vby)
+        v_wheel_body = kinematics.wheel_velocities_body(vbx, vby, self._rate, geom)
+        wvx, wvy = kinematics.to_wheel_frame(v_wheel_body, steer)
+        wv = np.empty((4, 2))
+        wv[:, 0], wv[:, 1] = wvx, wvy
+        thr = p.standstill_speed_m_s
+        if stale:
+            pass  # slips frozen: they are what the dead reckoning assumes
+        elif speed < thr and (np.abs(r * wrate) < thr).all():
+            flags.append("standstill")
+            self._s = np.zeros(4)
+            self._beta = np.zeros(4)
+        else:  # new arrays each cycle: the estimates handed out stay unchanged
+            self._s = np.asarray(kinematics.slip_ratio(r * wrate, wvx))
+            moving = np.hypot(wvx, wvy) >= thr
+            self._beta = np.where(moving, kinematics.slip_angle(wvx, wvy), 0.0)
+        beta0 = float(kinematics.slip_angle(vbx, vby)) if speed >= thr else 0.0
+
+        if roll is not None and pitch is not None:
+            ts, _ = kinematics.slope_from_roll_pitch(roll, pitch)
+            if self._slope is None:
+                self._slope = ts
+            else:
+                self._slope += dt / (p.slope_time_constant_s + dt) * (ts - self._slope)
+            self._roll, self._pitch = roll, pitch
+        if self._slope is None:
+            flags.append("inclinometer_missing")
+
+        return Estimate(
+            t_s=self._t,
+            x_m=float(self._xy[0]),
+            y_m=float(self._xy[1]),
+            yaw_rad=self._yaw,
+            vbx_m_s=vbx,
+            vby_m_s=vby,
+            yaw_rate_rad_s=self._rate,
+            speed_m_s=speed,
+            beta0_rad=beta0,
+            wheel_slip_ratio=_frozen(self._s),
+            wheel_slip_angle=_frozen(self._beta),
+            wheel_velocity_m_s=_frozen(wv),
+            slope_rad=self._slope if self._slope is not None else 0.0,
+            roll_rad=self._roll,
+            pitch_rad=self._pitch,
+            gyro_bias_rad_s=self._bias,
+            steering_rad=_frozen(steer),
+            wheel_rate_rad_s=_frozen(wrate),
+            vo_age_s=self._vo_age,
+            dead_reckoned_m=self._dr,
+            flags=tuple(flags),
+        )
+
+    def _dead_reckoning_velocity(self, steer: np.ndarray, wrate: np.ndarray) -> np.ndarray:
+        """Body velocity from encoders and gyro with the last slips: each wheel's ground
+        velocity in its frame is (vx, vx tan beta) with vx from its slip ratio (eqs 12-13
+        inverted), turned into the body frame; with the yaw rate known, the least-squares
+        rigid twist through the four is the mean of v_i - omega x r_i."""
+        rw = self.rover.wheel.radius_m * wrate
+        s = self._s
+        vx = np.where(s >= 0, rw * (1.0 - s), rw / np.maximum(1.0 + s, _MIN_BRAKE_DENOM))
+        vy = vx * np.tan(self._beta)
+        c, sn = np.cos(steer), np.sin(steer)
+        vb = np.stack([c * vx - sn * vy, sn * vx + c * vy], axis=-1)
+        off = kinematics.wheel_offsets_body(self.rover.geometry)
+        w = self._rate
+        return np.array([np.mean(vb[:, 0] + w * off[:, 1]), np.mean(vb[:, 1] - w * off[:, 0])])
