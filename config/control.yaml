@@ -27,3 +27,21 @@ safety:                 # the supervisor's thresholds (docs/safety.md)
   max_slip_ratio: 0.98           # |s_i| of every wheel above this for max_slip_time_s: stuck
   max_slip_time_s: 5.0
   feedback_timeout_s: 0.5        # wall time to wait for the drives' TPDOs after a SYNC
+estimator:              # rover_hil/estimation/estimator.py: complementary filter (docs/control.md)
+  velocity_time_constant_s: 0.5   # VO body velocity low-pass; VO moves ~0.7 mm/frame at 20 mm/s
+  slope_time_constant_s: 0.5      # inclinometer slope low-pass
+  yaw_correction_gain: 0.02       # share of the (fused - VO-integrated) yaw gap applied per VO frame
+  bias_time_constant_s: 20.0      # gyro bias loop (I part of the yaw filter) time constant
+  vo_timeout_s: 0.2               # no good VO increment for longer: encoders+gyro, vo_stale
+  vo_min_confidence: 0.3          # VO increments below this confidence are ignored
+  standstill_speed_m_s: 0.002     # below this (body and every wheel) slips are defined 0
+feedforward:
+  replan_step_deg: 0.25           # slope estimate quantised before planning (a plan ~tens of ms)
+merged:
+  correction_time_constant_s: 2.0 # low-pass of (measured - predicted) wheel slip angle
+telemetry:              # run directory recording (rover_hil/telemetry, docs/telemetry.md)
+  queue_size: 20000     # messages buffered for the writer thread (~10 s of a 50 Hz run); full: dropped, counted
+  flush_interval_s: 0.5 # MCAP chunk closed and files flushed this often: data older is crash-safe
+  camera_every_n: 6     # camera frames recorded: 1 in n (30 fps camera -> 5 fps in the log)
+  jpeg_quality: 80      # JPEG quality of recorded camera frames [1-100]
+  fsync: true           # fsync at every flush: also survives power loss, not just a killed process

@@ -148,13 +148,51 @@ class Safety:
 
 
 @dataclass(frozen=True)
+class EstimatorConfig:
+    """Tuning of rover_hil.estimation.estimator (a complementary filter)."""
+
+    velocity_time_constant_s: float = num(gt=0)  # low-pass of the VO body velocity
+    slope_time_constant_s: float = num(gt=0)  # low-pass of the inclinometer slope
+    yaw_correction_gain: float = num(ge=0, le=1)  # share of the VO-gyro yaw gap applied
+    bias_time_constant_s: float = num(gt=0)  # gyro bias learning from VO dyaw
+    vo_timeout_s: float = num(gt=0)  # no good VO for longer: dead reckoning, vo_stale
+    vo_min_confidence: float = num(ge=0, le=1)
+    standstill_speed_m_s: float = num(gt=0)
+
+
+@dataclass(frozen=True)
+class FeedForwardTuning:
+    replan_step_deg: float = num(gt=0)  # slope estimate quantised to this before planning
+
+
+@dataclass(frozen=True)
+class MergedTuning:
+    correction_time_constant_s: float = num(gt=0)  # low-pass of the model's slip error
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """Recording of every run (rover_hil/telemetry, docs/telemetry.md)."""
+
+    queue_size: int = num(ge=100)
+    flush_interval_s: float = num(gt=0, le=1.0)
+    camera_every_n: int = num(ge=1)
+    jpeg_quality: int = num(ge=1, le=100)
+    fsync: bool = True
+
+
+@dataclass(frozen=True)
 class ControlConfig:
     gains: Gains
     reference: Reference
     baseline: Baseline
     loops: Loops
     model: Model
+    estimator: EstimatorConfig
+    feedforward: FeedForwardTuning
+    merged: MergedTuning
     safety: Safety
+    telemetry: Telemetry
 
 
 # --------------------------------------------------------------------------- sensors
@@ -175,10 +213,35 @@ class Camera:
 
 
 @dataclass(frozen=True)
+class VOConfig:
+    """Visual odometry parameters (config/sensors.yaml vo:). The defaults are the shipped
+    values of that file, so that estimate_motion(params=None) behaves like the config."""
+
+    grid_cols: int = num(10, ge=2)
+    grid_rows: int = num(8, ge=2)
+    grid_margin_frac: float = num(0.1, ge=0, lt=0.5)
+    lk_window_px: int = num(21, ge=5)
+    lk_levels: int = num(3, ge=0, le=8)
+    lk_max_iters: int = num(30, ge=1)
+    lk_epsilon_px: float = num(0.01, gt=0)
+    min_eig: float = num(0.005, ge=0)
+    ransac_threshold_px: float = num(0.5, gt=0)
+    min_inliers: int = num(30, ge=3)
+    min_inlier_ratio: float = num(0.5, ge=0, le=1)
+    confidence_inliers: int = num(60, ge=1)
+    max_scale_error: float = num(0.01, gt=0)
+    max_shift_px: float = num(60.0, gt=0)
+    max_speed_m_s: float = num(0.5, gt=0)
+    max_yaw_rate_deg_s: float = num(90.0, gt=0)
+    gyro_tolerance_deg: float = num(0.3, gt=0)
+
+
+@dataclass(frozen=True)
 class SensorsConfig:
     gyro: SerialPort
     inclinometer: SerialPort
     camera: Camera
+    vo: VOConfig
 
 
 # --------------------------------------------------------------------------- bus, drives, sim
@@ -204,6 +267,13 @@ class DrivesConfig:
     heartbeat_timeout_ms: int = num(gt=0, le=65535)
     boot_timeout_s: float = num(gt=0)
     sdo_timeout_s: float = num(gt=0)
+    master_node_id: int = num(ge=1, le=127)
+    abort_connection_option: int = num(ge=0, le=3)  # 0x6007
+    drive_mode: Literal[3, 9]  # 0x6060: profile velocity or cyclic synchronous velocity
+    steer_mode: Literal[8]  # 0x6060: cyclic synchronous position
+    drive_profile_accel_rad_s2: float = num(gt=0)
+    quick_stop_decel_rad_s2: float = num(gt=0)
+    state_timeout_s: float = num(gt=0)
 
 
 @dataclass(frozen=True)
@@ -211,6 +281,11 @@ class Plant:
     soil: str
     step_s: float = num(gt=0, le=0.005)
     slope_deg: float = num(ge=-45, le=45)
+    # firmware_sim/plant.py low-speed regularisation of the wheel forces (docs/simulator.md).
+    force_low_speed_m_s: float = num(1e-4, gt=0, le=0.01)
+    # A wheel's relative velocity change per Newton iterate below which the step is accepted.
+    newton_tolerance: float = num(0.02, gt=0, le=1)
+    newton_max_iterations: int = num(8, ge=1, le=50)
 
 
 @dataclass(frozen=True)
@@ -236,11 +311,45 @@ class SimSensors:
 
 
 @dataclass(frozen=True)
+class SimCamera:
+    """The simulated camera and its sand (config/sim.yaml camera:)."""
+
+    texture_seed: int = num(ge=0)
+    tile_px: int = num(ge=64, le=4096)
+    fine_sigma_px: float = num(gt=0)
+    fine_weight: float = num(ge=0)
+    medium_sigma_px: float = num(gt=0)
+    medium_weight: float = num(ge=0)
+    coarse_sigma_px: float = num(gt=0)
+    coarse_weight: float = num(ge=0)
+    mean_dn: float = num(ge=0, le=255)
+    contrast_dn: float = num(gt=0)
+    noise_dn: float = num(ge=0)
+    exposure_s: float = num(ge=0)
+    low_texture_contrast: float = num(ge=0, le=1)
+    low_texture_blur_px: float = num(ge=0)
+    socket_path: str
+
+
+@dataclass(frozen=True)
+class SimMotors:
+    """Physical abilities of the emulated drives (firmware_sim/drives.py), wheel/steering side."""
+
+    drive_accel_max_rad_s2: float = num(gt=0)
+    drive_torque_max_nm: float = num(gt=0)
+    drive_inertia_kg_m2: float = num(gt=0)
+    drive_velocity_tau_s: float = num(gt=0)
+    steer_position_tau_s: float = num(gt=0)
+    steer_rate_max_deg_s: float | None = num(None, gt=0)  # None: rover.limits.steering_rate_max_deg_s
+
+
+@dataclass(frozen=True)
 class SimConfig:
     plant: Plant
     sensors: SimSensors
+    camera: SimCamera
     seed: int = num(ge=0)
-
+    motors: SimMotors
 
 # --------------------------------------------------------------------------- all of it
 @dataclass(frozen=True)
