@@ -1,0 +1,600 @@
+"""Camera sources behind one interface: V4L2, the simulator's Unix socket or in-process slot,
+and a recorded video file.
+
+Every source keeps only the LATEST frame (no queue of stale frames): `latest()` returns it
+without blocking, `await wait_newer(after_seq, timeout_s)` waits for a frame newer than the
+one the caller already has. Capture runs in a dedicated thread per source; waiting asyncio
+tasks are woken with call_soon_threadsafe, so nothing blocks the event loop.
+
+Images are 2-D uint8 grey, axes as in docs/protocol.md "Camera socket" (columns = body +x,
+rows = body -y). Timestamps are seconds: the driver's (V4L2 buffer time, CLOCK_MONOTONIC on
+most drivers), the simulator's clock (socket, in-process) or the file position (video).
+"""
+
+from __future__ import annotations
+
+import abc
+import asyncio
+import contextlib
+import socket
+import struct
+import threading
+import time
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "CameraError",
+    "CameraProtocolError",
+    "CameraSource",
+    "Frame",
+    "FrameDecoder",
+    "InProcessCamera",
+    "SocketCamera",
+    "V4L2Camera",
+    "VideoFileCamera",
+    "decode_frame",
+]
+
+
+class CameraError(Exception):
+    """A camera source failed (device, connection, stream); the message names the source."""
+
+
+class CameraProtocolError(CameraError):
+    """Bytes on the camera socket that are not a valid frame."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    image: np.ndarray  # 2-D uint8 grey
+    timestamp_s: float
+    seq: int
+
+
+# ----------------------------------------------------------------------------- latest slot
+class _LatestSlot:
+    """Thread-safe holder of the newest frame with asyncio waiters."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._frame: Frame | None = None
+        self._error: CameraError | None = None
+        self._waiters: list[tuple[asyncio.AbstractEventLoop, asyncio.Future[None]]] = []
+
+    def put(self, frame: Frame) -> None:
+        with self._lock:
+            self._frame = frame
+            waiters, self._waiters = self._waiters, []
+        self._wake(waiters)
+
+    def fail(self, error: CameraError) -> None:
+        with self._lock:
+            self._error = error
+            waiters, self._waiters = self._waiters, []
+        self._wake(waiters)
+
+    @staticmethod
+    def _wake(waiters: list[tuple[asyncio.AbstractEventLoop, asyncio.Future[None]]]) -> None:
+        for loop, fut in waiters:
+            with contextlib.suppress(RuntimeError):  # the loop was closed meanwhile
+                loop.call_soon_threadsafe(_resolve, fut)
+
+    @property
+    def error(self) -> CameraError | None:
+        return self._error
+
+    def latest(self) -> Frame | None:
+        with self._lock:
+            return self._frame
+
+    async def wait_newer(self, after_seq: int, timeout_s: float) -> Frame | None:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while True:
+            with self._lock:
+                f = self._frame
+                if f is not None and f.seq > after_seq:
+                    return f
+                if self._error is not None:
+                    raise self._error
+                fut: asyncio.Future[None] = loop.create_future()
+                self._waiters.append((loop, fut))
+            remaining = deadline - loop.time()
+            try:
+                if remaining <= 0:
+                    raise TimeoutError
+                await asyncio.wait_for(fut, remaining)
+            except TimeoutError:
+                with self._lock:
+                    with contextlib.suppress(ValueError):
+                        self._waiters.remove((loop, fut))
+                    f = self._frame
+                return f if f is not None and f.seq > after_seq else None
+
+
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
+# ----------------------------------------------------------------------------- interface
+class CameraSource(abc.ABC):
+    """One camera. start() before use; close() is idempotent."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self._slot = _LatestSlot()
+
+    @abc.abstractmethod
+    def start(self) -> None: ...
+
+    @abc.abstractmethod
+    def close(self) -> None: ...
+
+    def latest(self) -> Frame | None:
+        """The newest frame, or None before the first one."""
+        return self._slot.latest()
+
+    async def wait_newer(self, after_seq: int, timeout_s: float) -> Frame | None:
+        """The first frame with seq > after_seq, or None after timeout_s.
+
+        Raises CameraError if the source has failed (device gone, connection closed)."""
+        return await self._slot.wait_newer(after_seq, timeout_s)
+
+    @property
+    def error(self) -> CameraError | None:
+        """Why the source stopped, if it did."""
+        return self._slot.error
+
+    def __enter__(self) -> CameraSource:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _to_gray(img: np.ndarray) -> np.ndarray:
+    if img.ndim == 3 and img.shape[2] == 3:
+        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if img.ndim == 3 and img.shape[2] == 1:
+        return img[:, :, 0]
+    return img
+
+
+# ----------------------------------------------------------------------------- in-process
+class InProcessCamera(CameraSource):
+    """The simulator's frames handed over in the same process (push() is a FrameSink)."""
+
+    def __init__(self, name: str = "in-process camera") -> None:
+        super().__init__(name)
+        self._seq = 0
+        self._lock = threading.Lock()
+
+    def start(self) -> None:
+        pass  # nothing to open: frames arrive through push()
+
+    def close(self) -> None:
+        pass
+
+    def push(self, image: np.ndarray, timestamp_s: float, seq: int | None = None) -> Frame:
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
+            raise ValueError(f"{self.name}: frame must be a 2-D uint8 image")
+        with self._lock:
+            self._seq = self._seq + 1 if seq is None else seq
+            frame = Frame(image, float(timestamp_s), self._seq)
+        self._slot.put(frame)
+        return frame
+
+
+# ----------------------------------------------------------------------------- capture thread
+class _CaptureCamera(CameraSource):
+    """A cv2.VideoCapture-like object read in a dedicated thread, newest frame kept."""
+
+    # A device that fails this many grabs in a row is declared lost.
+    MAX_CONSECUTIVE_FAILURES = 30
+
+    def __init__(self, name: str, open_capture: Callable[[], Any], paced: bool) -> None:
+        super().__init__(name)
+        self._open = open_capture
+        self._paced = paced
+        self._cap: Any = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._seq = 0
+        self.frames_captured = 0
+        self.grab_failures = 0
+
+    def start(self) -> None:
+        cap = self._open()
+        if cap is None or not cap.isOpened():
+            raise CameraError(f"{self.name}: cannot open")
+        self._cap = cap
+        self._configure(cap)
+        self._thread = threading.Thread(target=self._run, name=f"capture {self.name}", daemon=True)
+        self._thread.start()
+
+    def _configure(self, cap: Any) -> None:
+        pass
+
+    def _timestamp(self, cap: Any) -> float:
+        ms = cap.get(cv2.CAP_PROP_POS_MSEC)
+        # Some backends report 0 / -1 when they have no buffer time: use our monotonic clock.
+        return ms / 1000.0 if ms and ms > 0 else time.monotonic()
+
+    def _run(self) -> None:
+        cap = self._cap
+        failures = 0
+        t0_wall: float | None = None
+        t0_stream = 0.0
+        while not self._stop.is_set():
+            if not cap.grab():
+                failures += 1
+                self.grab_failures += 1
+                if self._at_end(failures):
+                    return
+                time.sleep(0.005)  # a device hiccup: retry shortly, do not spin
+                continue
+            failures = 0
+            ok, img = cap.retrieve()
+            if not ok or img is None:
+                self.grab_failures += 1
+                continue
+            ts = self._timestamp(cap)
+            if self._paced:
+                # Replay at the recorded rate: wait until the frame's time has come.
+                now = time.monotonic()
+                if t0_wall is None:
+                    t0_wall, t0_stream = now, ts
+                delay = (ts - t0_stream) - (now - t0_wall)
+                if delay > 0 and self._stop.wait(delay):
+                    return
+            self._seq += 1
+            self.frames_captured += 1
+            self._slot.put(Frame(_to_gray(img), ts, self._seq))
+
+    def _at_end(self, failures: int) -> bool:
+        if failures >= self.MAX_CONSECUTIVE_FAILURES:
+            self._slot.fail(
+                CameraError(f"{self.name}: {failures} grabs failed in a row (device lost?)")
+            )
+            return True
+        return False
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+
+
+class V4L2Camera(_CaptureCamera):
+    """A V4L2 device through cv2.VideoCapture, grabbed continuously in its own thread.
+
+    The driver queues buffers (4 by default); a reader slower than the camera would get
+    frames up to ~133 ms old, so the thread grabs every frame and keeps only the newest,
+    with the driver's buffer timestamp (CAP_PROP_POS_MSEC).
+    """
+
+    def __init__(
+        self,
+        device: str,
+        width_px: int,
+        height_px: int,
+        fps: float,
+        buffer_size: int = 1,
+        capture_factory: Callable[..., Any] | None = None,
+    ) -> None:
+        self.device = device
+        self.width_px, self.height_px, self.fps = width_px, height_px, fps
+        self.buffer_size = buffer_size
+        factory = capture_factory or cv2.VideoCapture
+        target: int | str = int(device) if device.isdigit() else device
+        super().__init__(f"camera {device}", lambda: factory(target, cv2.CAP_V4L2), paced=False)
+
+    def _configure(self, cap: Any) -> None:
+        cap.set(cv2.CAP_PROP_BUFFERSIZE, self.buffer_size)
+        cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.width_px)
+        cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.height_px)
+        cap.set(cv2.CAP_PROP_FPS, self.fps)
+        w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        if (w, h) != (self.width_px, self.height_px):
+            cap.release()
+            raise CameraError(
+                f"{self.name}: delivers {w}x{h}, config sensors.camera wants "
+                f"{self.width_px}x{self.height_px}"
+            )
+
+
+class VideoFileCamera(_CaptureCamera):
+    """A recorded video replayed as a camera.
+
+    realtime=True: a thread plays it at the recorded rate (latest frame kept, like a live
+    camera). realtime=False: frame by frame on demand, for replay as fast as the consumer
+    goes: each wait_newer() past the current frame decodes the next one.
+    Timestamps are the file position (CAP_PROP_POS_MSEC), or seq / fps if it reports none.
+    At the end of the file wait_newer() returns None and `exhausted` is True.
+    """
+
+    def __init__(self, path: str | Path, realtime: bool = False) -> None:
+        self.path = Path(path)
+        self.realtime = realtime
+        self.exhausted = False
+        self._fps = 0.0
+        self._read_lock = threading.Lock()
+        super().__init__(f"video {self.path}", lambda: cv2.VideoCapture(str(self.path)), paced=True)
+
+    def start(self) -> None:
+        if not self.path.is_file():
+            raise CameraError(f"{self.name}: file not found")
+        if self.realtime:
+            super().start()
+            return
+        cap = self._open()
+        if not cap.isOpened():
+            raise CameraError(f"{self.name}: cannot open (unsupported codec?)")
+        self._cap = cap
+        self._fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+
+    def _timestamp(self, cap: Any) -> float:
+        ms = cap.get(cv2.CAP_PROP_POS_MSEC)
+        if ms is not None and ms >= 0 and (ms > 0 or self._seq == 0):
+            return ms / 1000.0
+        fps = self._fps or float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        return self._seq / fps if fps > 0 else float(self._seq)
+
+    def _at_end(self, failures: int) -> bool:
+        self.exhausted = True  # a file that stops grabbing has ended
+        return True
+
+    def _read_next(self) -> Frame | None:
+        with self._read_lock:
+            if self._cap is None or self.exhausted:
+                return None
+            ok, img = self._cap.read()
+            if not ok or img is None:
+                self.exhausted = True
+                return None
+            ts = self._timestamp(self._cap)
+            self._seq += 1
+            self.frames_captured += 1
+            frame = Frame(_to_gray(img), ts, self._seq)
+        self._slot.put(frame)
+        return frame
+
+    def latest(self) -> Frame | None:
+        f = super().latest()
+        if f is None and not self.realtime:
+            f = self._read_next()
+        return f
+
+    async def wait_newer(self, after_seq: int, timeout_s: float) -> Frame | None:
+        if self.realtime:
+            return await super().wait_newer(after_seq, timeout_s)
+        f = self._slot.latest()
+        while f is None or f.seq <= after_seq:
+            try:
+                f = await asyncio.wait_for(asyncio.to_thread(self._read_next), timeout_s)
+            except TimeoutError:
+                return None
+            if f is None:
+                return None
+        return f
+
+
+# ----------------------------------------------------------------------------- socket
+# docs/protocol.md, "Camera socket". Decoded here from the document, independently of the
+# simulator's encoder.
+MAGIC = b"RHCF"
+VERSION = 1
+FORMAT_GRAY8 = 1
+HEADER_SIZE = 40
+_HEADER = struct.Struct(">4sBBHHHIQdII")
+MAX_SIDE_PX = 4096
+
+
+@dataclass(frozen=True)
+class _Header:
+    width: int
+    height: int
+    payload_len: int
+    seq: int
+    timestamp_s: float
+    payload_crc: int
+
+
+def _parse_header(head: bytes) -> _Header:
+    if len(head) < HEADER_SIZE:
+        raise CameraProtocolError(
+            f"camera socket: truncated header: {len(head)} of {HEADER_SIZE} bytes"
+        )
+    magic, ver, fmt, w, h, _res, n, seq, ts, pcrc, hcrc = _HEADER.unpack_from(head)
+    if magic != MAGIC:
+        raise CameraProtocolError(f"camera socket: bad magic {magic!r} (expected {MAGIC!r})")
+    if zlib.crc32(head[: HEADER_SIZE - 4]) != hcrc:
+        raise CameraProtocolError("camera socket: header CRC mismatch")
+    if ver != VERSION:
+        raise CameraProtocolError(f"camera socket: unsupported version {ver} (expected {VERSION})")
+    if fmt != FORMAT_GRAY8:
+        raise CameraProtocolError(f"camera socket: frame {seq}: unsupported pixel format {fmt}")
+    if not (1 <= w <= MAX_SIDE_PX and 1 <= h <= MAX_SIDE_PX):
+        raise CameraProtocolError(f"camera socket: frame {seq}: bad size {w}x{h}")
+    if n != w * h:
+        raise CameraProtocolError(
+            f"camera socket: frame {seq}: payload length {n} != width*height {w * h}"
+        )
+    return _Header(w, h, n, seq, ts, pcrc)
+
+
+def _finish(hdr: _Header, payload: bytes) -> Frame:
+    if zlib.crc32(payload) != hdr.payload_crc:
+        raise CameraProtocolError(f"camera socket: frame {hdr.seq}: payload CRC mismatch")
+    img = np.frombuffer(payload, np.uint8).reshape(hdr.height, hdr.width)
+    return Frame(img, hdr.timestamp_s, hdr.seq)
+
+
+def decode_frame(data: bytes) -> Frame:
+    """Decode exactly one frame; raise CameraProtocolError naming what is wrong."""
+    hdr = _parse_header(data)
+    end = HEADER_SIZE + hdr.payload_len
+    if len(data) < end:
+        raise CameraProtocolError(
+            f"camera socket: frame {hdr.seq}: truncated: {len(data)} of {end} bytes"
+        )
+    if len(data) > end:
+        raise CameraProtocolError(
+            f"camera socket: frame {hdr.seq}: {len(data) - end} trailing bytes"
+        )
+    return _finish(hdr, bytes(data[HEADER_SIZE:end]))
+
+
+class FrameDecoder:
+    """Incremental stream decoder: feed() bytes, get frames; garbage is skipped by
+    resynchronising on the magic, each rejected frame counted with its reason."""
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self._hdr: _Header | None = None
+        self.errors = 0
+        self.last_error: CameraProtocolError | None = None
+        self.skipped_bytes = 0
+
+    @property
+    def buffered(self) -> int:
+        return len(self._buf)
+
+    def _reject(self, e: CameraProtocolError) -> None:
+        self.errors += 1
+        self.last_error = e
+
+    def feed(self, data: bytes) -> list[Frame]:
+        self._buf += data
+        out: list[Frame] = []
+        while True:
+            if self._hdr is None:
+                i = self._buf.find(MAGIC)
+                if i < 0:
+                    # Keep a possible partial magic at the end; drop the rest.
+                    keep = len(MAGIC) - 1
+                    drop = max(0, len(self._buf) - keep)
+                    if drop:
+                        self._reject(CameraProtocolError(f"camera socket: {drop} bytes of garbage"))
+                        self.skipped_bytes += drop
+                        del self._buf[:drop]
+                    return out
+                if i > 0:
+                    self._reject(CameraProtocolError(f"camera socket: {i} bytes of garbage"))
+                    self.skipped_bytes += i
+                    del self._buf[:i]
+                if len(self._buf) < HEADER_SIZE:
+                    return out
+                try:
+                    self._hdr = _parse_header(bytes(self._buf[:HEADER_SIZE]))
+                except CameraProtocolError as e:
+                    self._reject(e)
+                    del self._buf[:1]  # not a frame start after all: look for the next magic
+                    self.skipped_bytes += 1
+                    continue
+            end = HEADER_SIZE + self._hdr.payload_len
+            if len(self._buf) < end:
+                return out
+            hdr, self._hdr = self._hdr, None
+            payload = bytes(self._buf[HEADER_SIZE:end])
+            del self._buf[:end]
+            try:
+                out.append(_finish(hdr, payload))
+            except CameraProtocolError as e:
+                self._reject(e)
+
+    def eof_error(self) -> CameraProtocolError | None:
+        """At end of stream: the error for a frame left half-received, if any."""
+        if self._hdr is not None:
+            got = len(self._buf)
+            want = HEADER_SIZE + self._hdr.payload_len
+            return CameraProtocolError(
+                f"camera socket: frame {self._hdr.seq}: truncated: connection closed after "
+                f"{got} of {want} bytes"
+            )
+        if self._buf:
+            return CameraProtocolError(
+                f"camera socket: truncated header: connection closed after {len(self._buf)} bytes"
+            )
+        return None
+
+
+class SocketCamera(CameraSource):
+    """Client of the simulator's frame server on a Unix socket (docs/protocol.md)."""
+
+    RECV_BYTES = 1 << 18
+
+    def __init__(self, path: str | Path, connect_timeout_s: float = 2.0) -> None:
+        super().__init__(f"camera socket {path}")
+        self.path = Path(path)
+        self.connect_timeout_s = connect_timeout_s
+        self.decoder = FrameDecoder()
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._closing = False
+
+    def start(self) -> None:
+        deadline = time.monotonic() + self.connect_timeout_s
+        while True:
+            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            try:
+                s.connect(str(self.path))
+                break
+            except (FileNotFoundError, ConnectionRefusedError) as e:
+                s.close()
+                if time.monotonic() >= deadline:
+                    raise CameraError(
+                        f"{self.name}: cannot connect within {self.connect_timeout_s:g} s "
+                        f"({e.strerror})"
+                    ) from None
+                time.sleep(0.02)  # the simulator may still be starting
+        self._sock = s
+        self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        assert self._sock is not None
+        sock = self._sock
+        while True:
+            try:
+                data = sock.recv(self.RECV_BYTES)
+            except OSError as e:
+                if not self._closing:
+                    self._slot.fail(CameraError(f"{self.name}: receive failed ({e})"))
+                return
+            if not data:
+                if not self._closing:
+                    err = self.decoder.eof_error()
+                    msg = f"{err}" if err else f"{self.name}: server closed the connection"
+                    self._slot.fail(CameraError(msg) if err is None else err)
+                return
+            for frame in self.decoder.feed(data):
+                self._slot.put(frame)
+
+    @property
+    def protocol_errors(self) -> int:
+        return self.decoder.errors
+
+    def close(self) -> None:
+        self._closing = True
+        if self._sock is not None:
+            with contextlib.suppress(OSError):
+                self._sock.shutdown(socket.SHUT_RDWR)
+            self._sock.close()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        self._sock = None

@@ -1,0 +1,432 @@
+"""The simulated downward telecentric camera: sand texture, rendering, and its frame server.
+
+Sand: an unbounded ground texture generated per tile from (texture_seed, tile index), so a run
+of any length never repeats. White noise is seeded per tile; each tile's texture is that noise
+(with a border borrowed from its neighbours' noise) filtered at three grain scales and
+normalised by the filters' known gain, so tiles join without seams and the same seed always
+gives the same sand. Tiles are cached.
+
+Axes (docs/protocol.md, Camera socket): texture column = slope-frame x / pixel size, texture
+row = -y / pixel size (a map seen from above); image column u = body +x, image row v = body
+-y, image centre = body reference point. Frames are timestamped at mid-exposure.
+
+The frame server speaks the "Camera socket" format of docs/protocol.md. It is written here
+from that document, independently of the decoder in drivers/camera.py, so a test of one
+against the other checks the document, not one piece of code against itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import socket
+import stat
+import struct
+import threading
+import zlib
+from collections import OrderedDict
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from rover_hil.config import Camera, SimCamera
+
+# ----------------------------------------------------------------------------- sand texture
+_CACHE_TILES = 64  # ~16 MiB of 512^2 uint8 tiles plus their noise; enough for a 640x480 view
+
+
+def _zigzag(i: int) -> int:
+    """Map any integer tile index to a distinct non-negative one (SeedSequence needs >= 0)."""
+    return 2 * i if i >= 0 else -2 * i - 1
+
+
+class SandTexture:
+    """An unbounded, seeded, non-repeating sand texture in texture pixels (uint8)."""
+
+    def __init__(self, cfg: SimCamera) -> None:
+        self.cfg = cfg
+        self.tile = cfg.tile_px
+        scales = [
+            (cfg.fine_sigma_px, cfg.fine_weight),
+            (cfg.medium_sigma_px, cfg.medium_weight),
+            (cfg.coarse_sigma_px, cfg.coarse_weight),
+        ]
+        self._kernels = []
+        for sigma, weight in scales:
+            if weight == 0:
+                continue
+            k = cv2.getGaussianKernel(2 * math.ceil(3 * sigma) + 1, sigma, cv2.CV_32F)
+            # White noise of unit variance through a separable kernel k k^T has standard
+            # deviation ||k||^2: dividing by it gives each scale unit variance everywhere,
+            # with no per-tile statistics that would leave seams.
+            gain = float(np.sum(k.astype(np.float64) ** 2))
+            self._kernels.append((k, weight / gain))
+        if not self._kernels:
+            raise ValueError("sim.camera: at least one of fine/medium/coarse_weight must be > 0")
+        # The scales filter the same noise, so they correlate: the texture's standard
+        # deviation is the L2 norm of the summed 2-D kernel, computed exactly here.
+        self.pad = max(len(k) // 2 for k, _ in self._kernels)
+        size = 2 * self.pad + 1
+        combined = np.zeros((size, size))
+        for k, w in self._kernels:
+            o = self.pad - len(k) // 2
+            k64 = k.astype(np.float64).ravel()
+            combined[o : o + len(k), o : o + len(k)] += w * np.outer(k64, k64)
+        self._scale = cfg.contrast_dn / float(np.sqrt(np.sum(combined**2)))
+        if self.pad > self.tile:
+            raise ValueError(
+                f"sim.camera: tile_px {self.tile} must be >= 3 x the largest grain sigma"
+            )
+        self._noise: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
+        self._tiles: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
+
+    def _noise_tile(self, ix: int, iy: int) -> np.ndarray:
+        key = (ix, iy)
+        n = self._noise.get(key)
+        if n is None:
+            seq = np.random.SeedSequence([self.cfg.texture_seed, _zigzag(ix), _zigzag(iy)])
+            rng = np.random.default_rng(seq)
+            n = rng.standard_normal((self.tile, self.tile), dtype=np.float32)
+            self._noise[key] = n
+            if len(self._noise) > _CACHE_TILES:
+                self._noise.popitem(last=False)
+        else:
+            self._noise.move_to_end(key)
+        return n
+
+    def tile_image(self, ix: int, iy: int) -> np.ndarray:
+        """Texture tile (ix = column index, iy = row index), tile_px square, uint8."""
+        key = (ix, iy)
+        t = self._tiles.get(key)
+        if t is not None:
+            self._tiles.move_to_end(key)
+            return t
+        T, P = self.tile, self.pad
+        block = np.empty((3 * T, 3 * T), np.float32)
+        for j in (-1, 0, 1):
+            for i in (-1, 0, 1):
+                block[(j + 1) * T : (j + 2) * T, (i + 1) * T : (i + 2) * T] = self._noise_tile(
+                    ix + i, iy + j
+                )
+        noise = block[T - P : 2 * T + P, T - P : 2 * T + P]
+        acc = np.zeros_like(noise)
+        for k, w in self._kernels:
+            acc += w * cv2.sepFilter2D(noise, cv2.CV_32F, k, k, borderType=cv2.BORDER_REFLECT)
+        core = acc[P : P + T, P : P + T] * self._scale + self.cfg.mean_dn
+        t = np.clip(core + 0.5, 0, 255).astype(np.uint8)
+        self._tiles[key] = t
+        if len(self._tiles) > _CACHE_TILES:
+            self._tiles.popitem(last=False)
+        return t
+
+    def region(self, col0: int, row0: int, width: int, height: int) -> np.ndarray:
+        """The texture over columns [col0, col0+width) and rows [row0, row0+height)."""
+        T = self.tile
+        out = np.empty((height, width), np.uint8)
+        for iy in range(row0 // T, (row0 + height - 1) // T + 1):
+            for ix in range(col0 // T, (col0 + width - 1) // T + 1):
+                t = self.tile_image(ix, iy)
+                c0, r0 = max(col0, ix * T), max(row0, iy * T)
+                c1, r1 = min(col0 + width, (ix + 1) * T), min(row0 + height, (iy + 1) * T)
+                out[r0 - row0 : r1 - row0, c0 - col0 : c1 - col0] = t[
+                    r0 - iy * T : r1 - iy * T, c0 - ix * T : c1 - ix * T
+                ]
+        return out
+
+
+# ----------------------------------------------------------------------------- rendering
+class CameraRenderer:
+    """Renders the downward view at a pose: texture warp, motion blur, low texture, noise."""
+
+    def __init__(self, camera: Camera, sim: SimCamera) -> None:
+        self.width = camera.width_px
+        self.height = camera.height_px
+        self.m_per_px = camera.mm_per_px * 1e-3
+        self.sim = sim
+        self.texture = SandTexture(sim)
+        self._mosaic: np.ndarray | None = None
+        self._origin = (0, 0)  # texture (col, row) of the mosaic's pixel (0, 0)
+        # Half-diagonal of the view, plus room for a blur kernel and interpolation.
+        self._reach = 0.5 * math.hypot(self.width, self.height) + 4
+
+    def _ensure_mosaic(self, col: float, row: float, extra: float) -> None:
+        """Keep a cached texture mosaic covering the view; rebuilt only when the view leaves it."""
+        r = self._reach + extra
+        lo_c, hi_c, lo_r, hi_r = col - r, col + r, row - r, row + r
+        if self._mosaic is not None:
+            oc, orow = self._origin
+            mh, mw = self._mosaic.shape
+            if lo_c >= oc and lo_r >= orow and hi_c < oc + mw - 1 and hi_r < orow + mh - 1:
+                return
+        # Half a tile of slack each side: the view travels >= T/2 before the next rebuild.
+        T = self.texture.tile
+        m = T // 2
+        c0, r0 = math.floor((lo_c - m) / T) * T, math.floor((lo_r - m) / T) * T
+        c1, r1 = (math.floor((hi_c + m) / T) + 1) * T, (math.floor((hi_r + m) / T) + 1) * T
+        self._mosaic = self.texture.region(c0, r0, c1 - c0, r1 - r0)
+        self._origin = (c0, r0)
+
+    def render_clean(self, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
+        """The noiseless, blur-free view at pose (x, y, yaw) in the slope frame."""
+        return self._warp(x_m, y_m, yaw_rad, 0.0)
+
+    def _warp(self, x_m: float, y_m: float, yaw_rad: float, extra: float) -> np.ndarray:
+        col, row = x_m / self.m_per_px, -y_m / self.m_per_px
+        self._ensure_mosaic(col, row, extra)
+        assert self._mosaic is not None
+        oc, orow = self._origin
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        cu, cv = (self.width - 1) / 2.0, (self.height - 1) / 2.0
+        # image (u, v) -> texture: col = X/px + c (u-cu) + s (v-cv); row = -Y/px - s (u-cu) + c (v-cv)
+        m = np.array(
+            [
+                [c, s, col - oc - c * cu - s * cv],
+                [-s, c, row - orow + s * cu - c * cv],
+            ]
+        )
+        return cv2.warpAffine(
+            self._mosaic, m, (self.width, self.height),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REFLECT,
+        )  # fmt: skip
+
+    def render(
+        self,
+        x_m: float,
+        y_m: float,
+        yaw_rad: float,
+        vbx_m_s: float = 0.0,
+        vby_m_s: float = 0.0,
+        seq: int = 0,
+        low_texture: bool = False,
+    ) -> np.ndarray:
+        """One camera frame at mid-exposure pose (x, y, yaw) moving at body velocity (vbx, vby).
+
+        Deterministic in (texture_seed, pose, velocity, seq): the sensor noise is seeded per
+        frame from (texture_seed, seq). Rotation during the exposure is not blurred (at
+        0.5 rad/s and 4 ms it smears the image corners by < 0.5 px).
+        """
+        blur_px = math.hypot(vbx_m_s, vby_m_s) * self.sim.exposure_s / self.m_per_px
+        img = self._warp(x_m, y_m, yaw_rad, blur_px)
+        if low_texture:
+            sigma = self.sim.low_texture_blur_px
+            f = img.astype(np.float32)
+            if sigma > 0:
+                f = cv2.GaussianBlur(f, (0, 0), sigma)
+            mean = self.sim.mean_dn
+            f = mean + self.sim.low_texture_contrast * (f - mean)
+            img = np.clip(f + 0.5, 0, 255).astype(np.uint8)
+        if blur_px > 0.5:  # below half a pixel the smear is invisible under interpolation
+            # Ground points move in the image at (-vbx, +vby) / px per second.
+            img = cv2.filter2D(img, -1, _line_kernel(-vbx_m_s, vby_m_s, blur_px))
+        if self.sim.noise_dn > 0:
+            # cv2's RNG is thread-local; seeding it per frame makes the noise reproducible.
+            cv2.setRNGSeed((self.sim.texture_seed * 1_000_003 + seq) & 0x7FFFFFFF)
+            n = np.empty(img.shape, np.int16)
+            cv2.randn(n, 0.0, self.sim.noise_dn)
+            img = cv2.add(img, n, dtype=cv2.CV_8U)
+        return img
+
+
+def _line_kernel(du: float, dv: float, length_px: float) -> np.ndarray:
+    """A normalised straight-line blur kernel of `length_px` along (du, dv), centred."""
+    half = length_px / 2.0
+    size = 2 * math.ceil(half) + 3
+    k = np.zeros((size, size), np.float32)
+    norm = math.hypot(du, dv)
+    ux, uy = du / norm, dv / norm
+    c = size // 2
+    samples = max(2, math.ceil(4 * length_px))
+    for t in np.linspace(-half, half, samples):
+        x, y = c + t * ux, c + t * uy
+        x0, y0 = math.floor(x), math.floor(y)
+        fx, fy = x - x0, y - y0
+        k[y0, x0] += (1 - fx) * (1 - fy)
+        k[y0, x0 + 1] += fx * (1 - fy)
+        k[y0 + 1, x0] += (1 - fx) * fy
+        k[y0 + 1, x0 + 1] += fx * fy
+    return k / k.sum()
+
+
+# ----------------------------------------------------------------------------- lockstep sampling
+FrameSink = Callable[[np.ndarray, float, int], object]
+
+
+class CameraSim:
+    """Samples the camera at its frame rate on the simulator's clock.
+
+    Call step() after every plant step with the simulated time and the state; it renders each
+    frame whose mid-exposure time fell in the elapsed interval (pose extrapolated linearly to
+    that instant from the given state) and hands (image, timestamp_s, seq) to every sink.
+    """
+
+    def __init__(
+        self, camera: Camera, sim: SimCamera, sinks: list[FrameSink] | None = None
+    ) -> None:
+        self.renderer = CameraRenderer(camera, sim)
+        self.period_s = 1.0 / camera.fps
+        self.sinks: list[FrameSink] = list(sinks or [])
+        self.seq = 0
+        self.low_texture = False
+        self._next_k = 0  # index of the next frame time k * period
+
+    def set_low_texture(self, active: bool) -> None:
+        """The low-texture fault: the view turns to a smooth, nearly featureless crust."""
+        self.low_texture = active
+
+    def step(
+        self,
+        t_s: float,
+        x_m: float,
+        y_m: float,
+        yaw_rad: float,
+        vx_m_s: float = 0.0,
+        vy_m_s: float = 0.0,
+        yaw_rate_rad_s: float = 0.0,
+    ) -> list[tuple[np.ndarray, float, int]]:
+        """Frames due up to time t_s. Velocities (vx, vy) are in the slope frame."""
+        out = []
+        while self._next_k * self.period_s <= t_s + 1e-12:  # 1e-12: float slack on exact ticks
+            tf = self._next_k * self.period_s
+            dt = tf - t_s
+            yaw = yaw_rad + yaw_rate_rad_s * dt
+            x, y = x_m + vx_m_s * dt, y_m + vy_m_s * dt
+            c, s = math.cos(yaw), math.sin(yaw)
+            vbx, vby = c * vx_m_s + s * vy_m_s, -s * vx_m_s + c * vy_m_s
+            self.seq += 1
+            img = self.renderer.render(x, y, yaw, vbx, vby, self.seq, self.low_texture)
+            for sink in self.sinks:
+                sink(img, tf, self.seq)
+            out.append((img, tf, self.seq))
+            self._next_k += 1
+        return out
+
+
+# ----------------------------------------------------------------------------- socket server
+# docs/protocol.md, "Camera socket": 40-byte big-endian header, then width*height grey bytes.
+MAGIC = b"RHCF"
+VERSION = 1
+FORMAT_GRAY8 = 1
+_HEAD = struct.Struct(">4sBBHHHIQdI")  # header without its own CRC (36 bytes)
+
+
+def encode_frame(image: np.ndarray, timestamp_s: float, seq: int) -> bytes:
+    """One frame on the wire: header (with payload and header CRC-32) + pixels."""
+    if image.dtype != np.uint8 or image.ndim != 2:
+        raise ValueError(
+            f"camera frame {seq}: must be a 2-D uint8 image (got {image.dtype} {image.shape})"
+        )
+    h, w = image.shape
+    payload = np.ascontiguousarray(image).tobytes()
+    head = _HEAD.pack(
+        MAGIC, VERSION, FORMAT_GRAY8, w, h, 0, len(payload), seq, timestamp_s, zlib.crc32(payload)
+    )
+    return head + struct.pack(">I", zlib.crc32(head)) + payload
+
+
+class _Client:
+    """One connected bridge: a sender thread with a latest-frame slot (a slow reader skips
+    frames instead of building a backlog of stale ones)."""
+
+    def __init__(self, conn: socket.socket) -> None:
+        self.conn = conn
+        self.cond = threading.Condition()
+        self.pending: bytes | None = None
+        self.closed = False
+        self.thread = threading.Thread(target=self._run, name="camera-client", daemon=True)
+        self.thread.start()
+
+    def offer(self, data: bytes) -> None:
+        with self.cond:
+            self.pending = data
+            self.cond.notify()
+
+    def close(self) -> None:
+        with self.cond:
+            self.closed = True
+            self.cond.notify()
+        with contextlib.suppress(OSError):
+            self.conn.shutdown(socket.SHUT_RDWR)
+        self.conn.close()
+
+    def _run(self) -> None:
+        while True:
+            with self.cond:
+                while self.pending is None and not self.closed:
+                    self.cond.wait()
+                if self.closed:
+                    return
+                data, self.pending = self.pending, None
+            try:
+                self.conn.sendall(data)
+            except OSError:
+                with self.cond:
+                    self.closed = True
+                return
+
+
+class FrameServer:
+    """Unix-socket frame server: every connected client receives each published frame."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._sock: socket.socket | None = None
+        self._clients: list[_Client] = []
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self.frames_sent = 0
+
+    def start(self) -> None:
+        if self.path.exists() or self.path.is_symlink():
+            if not stat.S_ISSOCK(self.path.lstat().st_mode):
+                raise OSError(f"camera socket {self.path}: exists and is not a socket")
+            self.path.unlink()  # a stale socket of an earlier run
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.bind(str(self.path))
+        s.listen(4)
+        self._sock = s
+        self._thread = threading.Thread(target=self._accept, name="camera-accept", daemon=True)
+        self._thread.start()
+
+    @property
+    def client_count(self) -> int:
+        with self._lock:
+            self._clients = [c for c in self._clients if not c.closed]
+            return len(self._clients)
+
+    def _accept(self) -> None:
+        assert self._sock is not None
+        while True:
+            try:
+                conn, _ = self._sock.accept()
+            except OSError:
+                return  # closed
+            with self._lock:
+                self._clients.append(_Client(conn))
+
+    def publish(self, image: np.ndarray, timestamp_s: float, seq: int) -> None:
+        """Send a frame to every client (a FrameSink for CameraSim)."""
+        data = encode_frame(image, timestamp_s, seq)
+        with self._lock:
+            self._clients = [c for c in self._clients if not c.closed]
+            clients = list(self._clients)
+        for c in clients:
+            c.offer(data)
+        self.frames_sent += 1
+
+    def close(self) -> None:
+        if self._sock is not None:
+            with contextlib.suppress(OSError):
+                self._sock.shutdown(socket.SHUT_RDWR)
+            self._sock.close()
+            self._sock = None
+        with self._lock:
+            clients, self._clients = self._clients, []
+        for c in clients:
+            c.close()
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self.path)

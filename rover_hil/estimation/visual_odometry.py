@@ -1,0 +1,223 @@
+"""Visual odometry of the downward telecentric camera: two frames in, planar motion out.
+
+Method: pyramidal Lucas-Kanade on a regular grid of windows (sand is textured everywhere,
+so a grid costs no detector time), LK's minimum-eigenvalue gate to drop flat windows, then
+a 4-DOF similarity fit (cv2.estimateAffinePartial2D, RANSAC + Levenberg-Marquardt refine).
+The telecentric lens gives a constant scale (mm_per_px), so the fitted scale must be ~1 and
+serves only as a quality check. Plain cv2.phaseCorrelate is biased by up to 0.17 px
+(docs/facts) and is used only as the benchmark baseline (tools/bench_vo.py).
+
+Image axes (docs/protocol.md, Camera socket): image column u (rightwards) = body +x
+(forward), image row v (downwards) = body -y (so image "up" is body left); the image centre
+((W-1)/2, (H-1)/2) looks at the body reference point. Yaw is counter-clockwise positive seen
+from above, i.e. in body (x, y).
+
+Motion convention: a ground point with body coordinates b1 in the previous frame has
+b2 = R(-dyaw) (b1 - d) in the current one, where d = (dx_m, dy_m) is the displacement of the
+body expressed in the PREVIOUS body frame and dyaw the heading increment.
+
+Pure: no I/O, no clock, no state; same inputs, same answer.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from rover_hil.config import VOConfig
+
+VOParams = VOConfig  # the parameters are the config dataclass (config/sensors.yaml vo:)
+
+__all__ = ["VOEstimate", "VOParams", "estimate_motion", "grid_points"]
+
+
+@dataclass(frozen=True)
+class VOEstimate:
+    """One frame-to-frame motion measurement.
+
+    dx_m, dy_m: body displacement in the previous frame's body axes; dyaw_rad: CCW heading
+    increment. When ok is False they hold the rejected fit (for logs; 0.0 if there was none)
+    and confidence is 0. vbx_m_s, vby_m_s, yaw_rate_rad_s are NaN unless dt_s was given.
+    """
+
+    dx_m: float
+    dy_m: float
+    dyaw_rad: float
+    confidence: float
+    ok: bool
+    reason: str
+    inliers: int  # RANSAC inliers of the similarity fit
+    tracked: int  # windows LK tracked (texture gate passed, inside the image)
+    windows: int  # windows tried
+    scale: float  # fitted scale; 1 for a telecentric lens
+    residual_px: float  # RMS residual of the inliers [px]
+    shift_px: float  # translation magnitude in the image [px]
+    vbx_m_s: float = math.nan
+    vby_m_s: float = math.nan
+    yaw_rate_rad_s: float = math.nan
+
+
+def grid_points(width: int, height: int, params: VOParams) -> np.ndarray:
+    """(N, 1, 2) float32 window centres of the LK grid, in image pixels."""
+    m = params.grid_margin_frac
+    xs = np.linspace(m * (width - 1), (1 - m) * (width - 1), params.grid_cols)
+    ys = np.linspace(m * (height - 1), (1 - m) * (height - 1), params.grid_rows)
+    gx, gy = np.meshgrid(xs, ys)
+    return np.stack([gx.ravel(), gy.ravel()], axis=-1).astype(np.float32).reshape(-1, 1, 2)
+
+
+def _check_image(name: str, img: np.ndarray) -> None:
+    if not isinstance(img, np.ndarray) or img.dtype != np.uint8 or img.ndim != 2:
+        got = (
+            f"{img.dtype} array of shape {img.shape}" if isinstance(img, np.ndarray) else type(img)
+        )
+        raise ValueError(f"estimate_motion: {name} must be a 2-D uint8 grey image (got {got})")
+
+
+def _reject(
+    reason: str, windows: int, tracked: int = 0, inliers: int = 0, **fit: float
+) -> VOEstimate:
+    return VOEstimate(
+        dx_m=fit.get("dx_m", 0.0),
+        dy_m=fit.get("dy_m", 0.0),
+        dyaw_rad=fit.get("dyaw_rad", 0.0),
+        confidence=0.0,
+        ok=False,
+        reason=reason,
+        inliers=inliers,
+        tracked=tracked,
+        windows=windows,
+        scale=fit.get("scale", math.nan),
+        residual_px=fit.get("residual_px", math.nan),
+        shift_px=fit.get("shift_px", math.nan),
+    )
+
+
+def estimate_motion(
+    prev: np.ndarray,
+    curr: np.ndarray,
+    mm_per_px: float,
+    params: VOParams | None = None,
+    gyro_dyaw_rad: float | None = None,
+    dt_s: float | None = None,
+) -> VOEstimate:
+    """Body motion from frame `prev` to frame `curr` (see the module docstring for axes).
+
+    gyro_dyaw_rad: the gyro's yaw increment over the same interval, if known: it seeds the
+    LK search and gates the result. dt_s: the frame interval, if known: it enables the
+    speed gate and the velocity fields.
+    """
+    p = params if params is not None else VOParams()
+    _check_image("prev", prev)
+    _check_image("curr", curr)
+    if prev.shape != curr.shape:
+        raise ValueError(
+            f"estimate_motion: frame shapes differ: prev {prev.shape}, curr {curr.shape}"
+        )
+    if not mm_per_px > 0:
+        raise ValueError(f"estimate_motion: mm_per_px must be > 0 (got {mm_per_px})")
+    if dt_s is not None and not dt_s > 0:
+        raise ValueError(f"estimate_motion: dt_s must be > 0 (got {dt_s})")
+    h, w = prev.shape
+    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0], dtype=np.float64)
+    pts = grid_points(w, h, p)
+    n = len(pts)
+
+    flags = cv2.OPTFLOW_LK_GET_MIN_EIGENVALS
+    guess = None
+    if gyro_dyaw_rad is not None:
+        # Seed LK with the gyro's rotation about the image centre (image rows point down, so
+        # a CCW body yaw turns image content by +dyaw in (u, v)): p2 = c + R(dyaw)(p1 - c).
+        c, s = math.cos(gyro_dyaw_rad), math.sin(gyro_dyaw_rad)
+        rel = pts.reshape(-1, 2) - centre.astype(np.float32)
+        rot = np.array([[c, -s], [s, c]], dtype=np.float32)
+        guess = (rel @ rot.T + centre.astype(np.float32)).astype(np.float32).reshape(-1, 1, 2)
+        flags |= cv2.OPTFLOW_USE_INITIAL_FLOW
+    win = (p.lk_window_px, p.lk_window_px)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, p.lk_max_iters, p.lk_epsilon_px)
+    nxt, status, _ = cv2.calcOpticalFlowPyrLK(
+        prev, curr, pts, guess, winSize=win, maxLevel=p.lk_levels, criteria=crit,
+        flags=flags, minEigThreshold=p.min_eig,
+    )  # fmt: skip
+    good = status.ravel() == 1
+    # LK may report points that drifted outside the image as tracked; drop them.
+    q = nxt.reshape(-1, 2)
+    good &= (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
+    tracked = int(good.sum())
+    if tracked < p.min_inliers:
+        return _reject(f"low texture: {tracked} of {n} windows trackable", n, tracked)
+
+    # Fit in centred pixel coordinates with y up (body axes, in pixels).
+    flip = np.array([1.0, -1.0])
+    q1 = ((pts.reshape(-1, 2)[good] - centre) * flip).astype(np.float32)
+    q2 = ((q[good] - centre) * flip).astype(np.float32)
+    m, inl = cv2.estimateAffinePartial2D(
+        q1, q2, method=cv2.RANSAC, ransacReprojThreshold=p.ransac_threshold_px,
+        maxIters=2000, confidence=0.995, refineIters=10,
+    )  # fmt: skip
+    if m is None or inl is None:
+        return _reject("no consistent motion (fit failed)", n, tracked)
+    mask = inl.ravel() == 1
+    inliers = int(mask.sum())
+    a, b = float(m[0, 0]), float(m[1, 0])
+    scale = math.hypot(a, b)
+    alpha = math.atan2(b, a)  # q2 = scale R(alpha) q1 + t, and alpha = -dyaw
+    dyaw = -alpha
+    t = m[:, 2].astype(np.float64)
+    cy, sy = math.cos(dyaw), math.sin(dyaw)
+    d_px = -np.array([cy * t[0] - sy * t[1], sy * t[0] + cy * t[1]]) / scale
+    m_per_px = mm_per_px * 1e-3
+    dx, dy = float(d_px[0] * m_per_px), float(d_px[1] * m_per_px)
+    pred = q1[mask] @ m[:, :2].T + m[:, 2]
+    resid = float(np.sqrt(np.mean(np.sum((pred - q2[mask]) ** 2, axis=1)))) if inliers else math.nan
+    shift = float(math.hypot(*d_px))
+    fit = dict(dx_m=dx, dy_m=dy, dyaw_rad=dyaw, scale=scale, residual_px=resid, shift_px=shift)
+
+    if inliers < p.min_inliers:
+        return _reject(f"too few inliers: {inliers} < {p.min_inliers}", n, tracked, inliers, **fit)
+    ratio = inliers / tracked
+    if ratio < p.min_inlier_ratio:
+        return _reject(
+            f"inlier ratio {ratio:.2f} < {p.min_inlier_ratio:g}", n, tracked, inliers, **fit
+        )
+    if abs(scale - 1.0) > p.max_scale_error:
+        return _reject(f"scale {scale:.4f} is not 1 (telecentric)", n, tracked, inliers, **fit)
+    if shift > p.max_shift_px:
+        return _reject(f"shift {shift:.1f} px > {p.max_shift_px:g} px", n, tracked, inliers, **fit)
+    if dt_s is not None:
+        speed = math.hypot(dx, dy) / dt_s
+        if speed > p.max_speed_m_s:
+            return _reject(
+                f"implausible speed {speed:.3f} m/s > {p.max_speed_m_s:g}",
+                n,
+                tracked,
+                inliers,
+                **fit,
+            )
+        rate = math.degrees(abs(dyaw)) / dt_s
+        if rate > p.max_yaw_rate_deg_s:
+            return _reject(
+                f"implausible yaw rate {rate:.1f} deg/s > {p.max_yaw_rate_deg_s:g}",
+                n, tracked, inliers, **fit,
+            )  # fmt: skip
+    confidence = min(1.0, inliers / p.confidence_inliers) * ratio
+    if gyro_dyaw_rad is not None:
+        diff = math.degrees(abs(dyaw - gyro_dyaw_rad))
+        if diff > p.gyro_tolerance_deg:
+            return _reject(
+                f"yaw {math.degrees(dyaw):.3f} deg disagrees with gyro "
+                f"{math.degrees(gyro_dyaw_rad):.3f} deg by {diff:.3f} > {p.gyro_tolerance_deg:g}",
+                n, tracked, inliers, **fit,
+            )  # fmt: skip
+        confidence *= 1.0 - 0.5 * diff / p.gyro_tolerance_deg
+    vel = {}
+    if dt_s is not None:
+        vel = dict(vbx_m_s=dx / dt_s, vby_m_s=dy / dt_s, yaw_rate_rad_s=dyaw / dt_s)
+    return VOEstimate(
+        dx_m=dx, dy_m=dy, dyaw_rad=dyaw, confidence=float(confidence), ok=True, reason="",
+        inliers=inliers, tracked=tracked, windows=n, scale=scale, residual_px=resid,
+        shift_px=shift, **vel,
+    )  # fmt: skip
