@@ -13,3 +13,9 @@ CONFIG_DIR = ROOT / "config"
 @pytest.fixture
 def config_dir() -> Path:
     return CONFIG_DIR
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # tests/test_vcan_vm.py: boots a qemu VM (tools/vcan-vm) for real SocketCAN; `-m "not vcan"`
+    # leaves it out.
+    config.addinivalue_line("markers", "vcan: needs the SocketCAN VM of tools/vcan-vm")

@@ -1,0 +1,147 @@
+"""Real SocketCAN: two processes on vcan0 through python-can's socketcan interface.
+
+The development and CI kernels have no CAN, so tools/vcan-vm boots a stock Debian kernel
+under qemu and runs the job there. The VM test is SKIPPED, with the one-line reason from
+`tools/vcan-vm --check`, when the VM cannot boot here (pytest -ra lists it); the tests of the
+harness's own behaviour (reasons, argument quoting) always run.
+"""
+
+from __future__ import annotations
+
+import importlib.machinery
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+VM = ROOT / "tools" / "vcan-vm"
+FRAMES = 1000
+
+
+def _tool(*args: str, env: dict[str, str] | None = None, timeout: float = 60):
+    return subprocess.run(
+        [sys.executable, str(VM), *args], capture_output=True, text=True, env=env, timeout=timeout
+    )
+
+
+def _load_vm_module() -> ModuleType:
+    loader = importlib.machinery.SourceFileLoader("vcan_vm_tool", str(VM))
+    spec = importlib.util.spec_from_loader("vcan_vm_tool", loader)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["vcan_vm_tool"] = mod  # dataclasses look their module up while being built
+    loader.exec_module(mod)
+    return mod
+
+
+def test_check_names_the_missing_prerequisite(tmp_path: Path) -> None:
+    # No qemu on PATH: --check must fail and say why in one line, never pass silently.
+    env = dict(os.environ, PATH=str(tmp_path))
+    r = _tool("--check", env=env)
+    assert r.returncode == 1
+    lines = r.stdout.strip().splitlines()
+    assert len(lines) == 1
+    assert lines[0].startswith("vcan-vm: cannot boot the VM here:")
+    assert "qemu-system-x86_64" in lines[0]
+
+
+def test_check_rejects_a_missing_kernel() -> None:
+    env = dict(os.environ, VCAN_VM_KERNEL="/nonexistent/vmlinuz-0.0.0")
+    r = _tool("--check", env=env)
+    assert r.returncode == 1
+    lines = r.stdout.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("vcan-vm: cannot boot the VM here:")
+
+
+def test_job_script_passes_argv_env_and_cwd_verbatim(tmp_path: Path) -> None:
+    # The generated job.sh is run by the guest's /bin/sh (the host's, via chroot); running it
+    # here with the same shell checks the quoting without booting anything.
+    mod = _load_vm_module()
+    jobdir = tmp_path / "job"
+    jobdir.mkdir()
+    cwd = tmp_path / "a dir with 'quotes' and $x"
+    cwd.mkdir()
+    argv = [
+        sys.executable,
+        "-c",
+        "import json, os, sys; print(json.dumps([sys.argv[1:], os.getcwd(), os.environ['ODD']]))",
+        "a b",
+        "$(touch pwned)",
+        "it's",
+        "*",
+        "",
+        "line\nbreak",
+    ]
+    env = {"PATH": os.environ["PATH"], "ODD": "x'y\"z $HOME `id`\n", "TMPDIR": "/host/only"}
+    mod.write_job(jobdir, argv, str(cwd), env, [])
+    r = subprocess.run(["/bin/sh", str(jobdir / "job.sh")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    args, seen_cwd, odd = json.loads(r.stdout)
+    assert args == argv[3:]
+    assert seen_cwd == str(cwd)
+    assert odd == env["ODD"]
+    assert not (cwd / "pwned").exists()
+    assert "TMPDIR=/tmp" in (jobdir / "job.sh").read_text()  # the host's TMPDIR is not passed
+
+
+JOB = """#!/bin/sh
+# Runs inside the VM with the test's cwd (the project root) and environment.
+if [ -e "$STALE" ]; then echo "the host's /tmp is visible in the guest" >&2; exit 90; fi
+"$PY" -c 'import json, os, sys; print(json.dumps([sys.argv[1:], os.getcwd()]))' "$@" > "$OUT/args.json"
+echo to-stderr >&2
+"$PY" tools/vcan_probe.py pair --count "$FRAMES" > "$OUT/probe.json" || exit 91
+if [ -e /tmp/pwned ]; then exit 92; fi
+echo probe-done
+exit 7
+"""
+
+
+@pytest.mark.vcan
+def test_two_processes_exchange_frames_over_socketcan_in_the_vm(tmp_path: Path) -> None:
+    check = _tool("--check")
+    if check.returncode != 0:
+        pytest.skip((check.stdout + check.stderr).strip() or "vcan-vm --check failed silently")
+    out = tmp_path / "out"
+    out.mkdir()
+    stale = Path("/tmp", f"vcan-vm-stale-{uuid.uuid4().hex}")
+    stale.write_text("host only\n")
+    script = tmp_path / "job.sh"
+    script.write_text(JOB)
+    argv = ["a b", "$(touch /tmp/pwned)", "it's", "*", ""]
+    env = dict(os.environ, STALE=str(stale), OUT=str(out), PY=sys.executable, FRAMES=str(FRAMES))
+    try:
+        r = subprocess.run(
+            [sys.executable, str(VM), "--timeout", "200", "--rw", str(out), "--script", str(script)]
+            + ["--", *argv],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=ROOT,
+            timeout=260,
+        )
+    finally:
+        stale.unlink()
+    assert r.returncode == 7, f"exit {r.returncode}\nstdout: {r.stdout}\nstderr: {r.stderr}"
+    assert "probe-done" in r.stdout and "to-stderr" not in r.stdout
+    assert "to-stderr" in r.stderr
+    assert json.loads((out / "args.json").read_text()) == [argv, str(ROOT)]
+    probe = json.loads((out / "probe.json").read_text().strip().splitlines()[-1])
+    assert probe["interface"] == "socketcan" and probe["channel"] == "vcan0"
+    assert probe["kernel"] != os.uname().release  # it ran on the VM's kernel, not ours
+    assert probe["sender_pid"] != probe["pid"]  # sender and receiver were two processes
+    assert probe["sender"]["sent"] == FRAMES and probe["sender"]["acked"] == FRAMES
+    assert probe["received"] == FRAMES
+    assert probe["duplicates"] == 0
+    assert probe["in_order"] is True
+    assert probe["frames_per_s"] > 0
+
+
+def test_cli_rejects_a_missing_command() -> None:
+    r = _tool()
+    assert r.returncode == 2 and "no command given" in r.stderr
