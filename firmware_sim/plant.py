@@ -1,0 +1,421 @@
+"""The rover on sand: a rigid body on an inclined plane, pushed by four wheels and gravity.
+
+Drake-style separation: this plant knows nothing of motors, CAN or sensors. Its inputs are the
+steering angles and wheel rates the (simulated) motors actually have; its outputs are the
+ground truth the sensors and the evaluation sample. Equations, integration scheme and the
+low-speed treatment are in docs/simulator.md, section "Plant"; the short version:
+
+- State (x, y, yaw, vbx, vby, yaw_rate): pose in the slope frame, twist in the body frame.
+  M (dv/dt + w x v) = sum of wheel forces + gravity in the plane, Iz dw/dt = wheel moments.
+- Wheel forces come from an injected force model (normally the terramechanics lookup table),
+  called on the paper's slip ratio and slip angle of each wheel.
+- Normal loads: moment balance of a rigid body with its CG at height H, fed with the wheel
+  forces of the previous substep (static load transfer on the slope plus the dynamic one).
+- Integration: implicit (backward) Euler on the twist, solved by Newton iterations with a
+  finite-difference Jacobian of the wheel forces; pose by semi-implicit Euler from the new
+  twist. The contact is far too stiff for explicit steps of 5 ms (see the docs).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from rover_hil.config import DEFAULT_CONFIG_DIR, Plant, RoverConfig, SimConfig, build, read_yaml
+from rover_hil.physics import kinematics
+
+# force_model(load_n, slip_ratio, slip_angle_rad) -> (fx, fy, sinkage_m, torque_nm), each an
+# array shaped like its inputs. fx: drawbar pull along the wheel heading; fy: side force with
+# the sign of the slip angle (the soil pushes the wheel against its lateral velocity); torque:
+# resistive torque about the axle. Must accept 1-D arrays of any length (the plant evaluates
+# 12 wheel states at once: the current ones and two finite-difference perturbations).
+ForceModel = Callable[[np.ndarray, np.ndarray, np.ndarray], Any]
+
+# Numerical-method constants (not physics, so not in config):
+# finite-difference step of the force Jacobian, relative to the wheel's speed scale: small
+# against the slip ranges over which the table changes slope, large against rounding.
+_FD_REL = 1e-3
+# A Newton step that turns a wheel's lateral velocity from |tan beta| above this to the other
+# side is cut back to the sign change: the force there is saturated and the local Jacobian
+# says nothing about the far side (the stick-slip transition, as in Drake's TAMSI solver).
+_LATERAL_LINEAR = 0.1
+# Loads below this share of a static wheel load scale the wheel's force to zero smoothly
+# (a wheel lifting off), instead of asking the force model about near-zero loads.
+_LIFT_OFF_SHARE = 0.02
+# Largest change of a wheel's slip ratio and slip angle [rad] one Newton iterate may make.
+_INV_DSLIP = 1 / 0.25
+_INV_DBETA = 1 / 0.25
+
+
+def _solve3(a: tuple, b: tuple) -> tuple[float, float, float]:
+    """Cramer's rule for the 3x3 Newton system (pure floats: 5x faster than numpy here)."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    c00 = a11 * a22 - a12 * a21
+    c01 = a12 * a20 - a10 * a22
+    c02 = a10 * a21 - a11 * a20
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if det == 0.0 or not math.isfinite(det):
+        raise FloatingPointError("plant Newton matrix is singular")
+    b0, b1, b2 = b
+    x0 = (b0 * c00 + b1 * (a02 * a21 - a01 * a22) + b2 * (a01 * a12 - a02 * a11)) / det
+    x1 = (b0 * c01 + b1 * (a00 * a22 - a02 * a20) + b2 * (a02 * a10 - a00 * a12)) / det
+    x2 = (b0 * c02 + b1 * (a01 * a20 - a00 * a21) + b2 * (a00 * a11 - a01 * a10)) / det
+    return x0, x1, x2
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """Pose in the slope frame and twist in the body frame (xb forward, yb left)."""
+
+    x_m: float = 0.0
+    y_m: float = 0.0
+    yaw_rad: float = 0.0
+    vbx_m_s: float = 0.0
+    vby_m_s: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+
+
+def default_plant_params(config_dir: Any = DEFAULT_CONFIG_DIR) -> Plant:
+    """config/sim.yaml `plant:` of the given config folder."""
+    from pathlib import Path
+
+    path = Path(config_dir) / "sim.yaml"
+    raw = read_yaml(path)
+    if not isinstance(raw, dict) or "plant" not in raw:
+        return build(SimConfig, raw, str(path)).plant  # reports what is wrong
+    return build(Plant, raw["plant"], str(path), "plant")
+
+
+class RoverPlant:
+    """Four-wheel rover on a plane slope of angle `slope_rad` (y up the slope)."""
+
+    def __init__(
+        self,
+        rover: RoverConfig,
+        slope_rad: float,
+        force_model: ForceModel,
+        state: PlantState | None = None,
+        step_s: float | None = None,
+        params: Plant | None = None,
+    ) -> None:
+        self._params = params if params is not None else default_plant_params()
+        self._step_s = float(step_s if step_s is not None else self._params.step_s)
+        if not 0 < self._step_s <= 0.005:
+            raise ValueError(f"plant step_s: must be in (0, 0.005] s (got {self._step_s:g})")
+        if not math.isfinite(slope_rad) or abs(slope_rad) >= math.pi / 2:
+            raise ValueError(f"plant slope_rad: must be finite and below 90 deg (got {slope_rad})")
+        self._rover = rover
+        self._model = force_model
+        self._slope = float(slope_rad)
+        g = rover.geometry
+        self._m = g.mass_kg
+        self._iz = g.yaw_inertia_kg_m2
+        self._h = g.H_m
+        self._radius = rover.wheel.radius_m
+        weight = rover.weight_n
+        self._w_sin = weight * math.sin(self._slope)  # gravity along -y in the plane
+        self._nz = weight * math.cos(self._slope)  # total normal load
+        self._eps = self._params.force_low_speed_m_s
+        self._tol = self._params.newton_tolerance
+        self._max_it = self._params.newton_max_iterations
+        self._lift_floor = _LIFT_OFF_SHARE * self._nz / 4
+        self._mass_diag = np.array([self._m, self._m, self._iz])
+
+        r = kinematics.wheel_offsets_body(g)
+        self._rx, self._ry = r[:, 0].copy(), r[:, 1].copy()
+
+        st = state if state is not None else PlantState()
+        self._q = np.array([st.vbx_m_s, st.vby_m_s, st.yaw_rate_rad_s], dtype=float)
+        self._x, self._y, self._yaw = float(st.x_m), float(st.y_m), float(st.yaw_rad)
+        self._t = 0.0
+        self._stuck = np.zeros(4, dtype=bool)
+        self._delta = np.zeros(4)
+        self._rw = np.zeros(4)
+        self._set_inputs(self._delta, self._rw)
+        # Wheel force sum of the last substep, for the load transfer; start from static balance.
+        sy, cy = math.sin(self._yaw), math.cos(self._yaw)
+        self._f_sum = (self._w_sin * sy, self._w_sin * cy)
+        self._loads = self._compute_loads()
+        self._f_lin: tuple | None = None  # last substep's wheel forces, linearised
+        self._g8_used = self._g8
+        self._torque = np.zeros(4)
+        self._sinkage = np.zeros(4)
+        self._iterations = 0
+
+    # ------------------------------------------------------------------ inputs
+    def _set_inputs(self, delta: np.ndarray, rw: np.ndarray) -> None:
+        """Steering and wheel rims' speeds are constant over one step(): precompute the map G
+        from the body twist (vbx, vby, w) to each wheel's wheel-frame velocity."""
+        self._delta = delta
+        self._rw = np.where(self._stuck, 0.0, rw)
+        c, s = np.cos(delta), np.sin(delta)
+        rx, ry = self._rx, self._ry
+        self._gx = np.column_stack([c, s, -c * ry + s * rx])  # (4, 3): vx_i = gx_i . q
+        self._gy = np.column_stack([-s, c, s * ry + c * rx])  # (4, 3): vy_i = gy_i . q
+        self._g8 = np.concatenate((self._gx, self._gy))  # (8, 3): (vx; vy) = g8 q
+        self._gxx = np.concatenate((self._gx, self._gx))
+        self._gyy = np.concatenate((self._gy, self._gy))
+        self._rw_changed()
+
+    def _rw_changed(self) -> None:
+        self._jac: np.ndarray | None = None  # inputs changed: the Jacobian must be rebuilt
+        self._rw3 = np.concatenate([self._rw, self._rw, self._rw])
+        self._absrw3 = np.abs(self._rw3)
+        self._rw_scale = np.maximum(np.abs(self._rw), self._eps)
+
+    def set_wheel_stuck(self, index: int, stuck: bool) -> None:
+        """Stuck-wheel fault, wheel index 0..3 (wheel 1..4): the wheel is LOCKED in the sand.
+        Its rim no longer turns whatever the motor does (rate taken as 0), so it drags: slip
+        ratio -1 while the rover moves. The motor model sees the soil torque on it through
+        wheel_load_torques() and `wheel_stuck` to stall its drive."""
+        if not 0 <= index < 4:
+            raise ValueError(f"stuck wheel index: must be 0..3 (got {index})")
+        self._stuck[index] = bool(stuck)
+        self._rw = np.where(self._stuck, 0.0, self._rw)
+        self._rw_changed()
+
+    @property
+    def wheel_stuck(self) -> np.ndarray:
+        return self._stuck.copy()
+
+    # ------------------------------------------------------------------ physics
+    def _compute_loads(self) -> np.ndarray:
+        """Normal loads from the moment balances about the axles and the side contact lines,
+        with the wheel force sum (fx, fy) standing for gravity plus inertia at the CG height:
+        front share (lr - H fx / Nz) / (lf + lr), left share (dR - H fy / Nz) / (dL + dR),
+        each wheel Nz x its axle share x its side share, the factorisation of
+        rover_hil.physics.loads.normal_loads (which this equals at rest, any heading)."""
+        fx, fy = self._f_sum
+        g = self._rover.geometry
+        front = (g.lr_m - self._h * fx / self._nz) / (g.lf_m + g.lr_m)
+        left = (g.dR_m - self._h * fy / self._nz) / (g.dL_m + g.dR_m)
+        # A share outside [0, 1] is a wheel pair lifting off (tipping): clamp, carry nothing.
+        front = min(max(front, 0.0), 1.0)
+        left = min(max(left, 0.0), 1.0)
+        rear, right = 1.0 - front, 1.0 - left
+        nz = self._nz
+        loads = [nz * front * left, nz * rear * left, nz * rear * right, nz * front * right]
+        floor = self._lift_floor
+        # What the force model is asked about (never a near-zero load) and the factor taking
+        # a lifting wheel's force smoothly to zero; stacked for the 12-state evaluation.
+        self._loads3 = np.array([max(v, floor) for v in loads] * 3)
+        self._lift3 = np.array([min(v / floor, 1.0) for v in loads] * 3)
+        return np.array(loads)
+
+    def _wheel_forces(
+        self, vx: np.ndarray, vy: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Soil force on each wheel in its wheel frame (fx along the heading, fy left), for
+        4 wheel states, or 12 (the 4 and two finite-difference perturbations). Returns
+        (fx, fy, sinkage, torque)."""
+        n = vx.shape[0]
+        rw = self._rw3[:n]
+        eps = self._eps
+        # The wheel model describes a wheel rolling forwards. A wheel whose dominant speed
+        # (the denominator of eqs 12-13) is negative is the same wheel turned by 180 deg:
+        # evaluate it mirrored (both slips are invariant) and turn its forces back.
+        # The slips are those of kinematics.slip_ratio / slip_angle (eps = this plant's
+        # low-speed scale), fused with the mirror sign for speed; a test checks the identity.
+        absrw = self._absrw3[:n]
+        absvx = np.abs(vx)
+        absden = np.maximum(absrw, absvx)
+        sign = np.where(np.where(absrw >= absvx, rw, vx) < 0, -1.0, 1.0)
+        s = np.minimum(np.maximum((rw - vx) / (sign * np.maximum(absden, eps)), -1.0), 1.0)
+        beta = np.arctan(sign * vy / np.maximum(absvx, eps))
+        out = self._model(self._loads3[:n], s, beta)
+        # Below eps of travel speed the model's rolling resistance would flip with the travel
+        # direction (a Coulomb step): ramp it, so that at rest with still wheels it vanishes.
+        lift = self._lift3[:n]
+        ramp = sign * np.minimum(absden / eps, 1.0) * lift
+        fx = ramp * out[0]
+        fy = -sign * lift * out[1]
+        return fx, fy, out[2], ramp * out[3]
+
+    def _substep(self, dt: float) -> None:
+        q_n = self._q
+        q = q_n
+        m = self._m
+        mi = self._mass_diag
+        g8 = self._g8
+        eps, tol = self._eps, self._tol
+        sy, cy = math.sin(self._yaw), math.cos(self._yaw)
+        gx_, gy_ = -self._w_sin * sy, -self._w_sin * cy  # gravity in the body frame
+
+        for it in range(1, self._max_it + 1):  # noqa: B007 - `it` is reported
+            v8 = g8 @ q
+            vx, vy = v8[:4], v8[4:]
+            scale = np.maximum(np.abs(vx), self._rw_scale)
+            if self._jac is None or it > 1:
+                # Fresh Jacobian: forces at q and at q + h along each wheel's vx and vy.
+                h = _FD_REL * scale
+                fx, fy, sink, torque = self._wheel_forces(
+                    np.concatenate((vx, vx + h, vx)), np.concatenate((vy, vy, vy + h))
+                )
+                f = np.concatenate((fx, fy)).reshape(2, 3, 4)  # [component, variant, wheel]
+                f0 = f[:, 0]
+                self._dfx = (f[:, 1] - f0) / h  # d(fx, fy)/dvx per wheel
+                self._dfy = (f[:, 2] - f0) / h  # d(fx, fy)/dvy per wheel
+                # Jacobian of the generalised wheel force: sum G_i^T K_i G_i.
+                kg = self._dfx.reshape(8, 1) * self._gxx + self._dfy.reshape(8, 1) * self._gyy
+                self._jac = g8.T @ kg
+                self._jac_list = self._jac.tolist()
+            else:
+                # Simplified Newton: the last substep's Jacobian (same inputs, converged in
+                # one iterate there), forces at q only.
+                fx, fy, sink, torque = self._wheel_forces(vx, vy)
+                f0 = np.concatenate((fx, fy)).reshape(2, 4)
+            q_w = g8.T @ f0.ravel()  # generalised wheel force sum G_i^T f_i
+            j = self._jac_list
+            # Backward Euler residual on the body-frame (rotating) equations
+            # m (dvbx/dt - w vby) = Fx, m (dvby/dt + w vbx) = Fy, Iz dw/dt = Mz, and Newton.
+            vbx, vby, w = q.tolist()
+            qw = q_w.tolist()
+            rhs = (
+                dt * (qw[0] + gx_ + m * w * vby) - m * (vbx - q_n[0]),
+                dt * (qw[1] + gy_ - m * w * vbx) - m * (vby - q_n[1]),
+                dt * qw[2] - mi[2] * (w - q_n[2]),
+            )
+            dtm = dt * m
+            lhs = (
+                (mi[0] - dt * j[0][0], -dt * j[0][1] - dtm * w, -dt * j[0][2] - dtm * vby),
+                (-dt * j[1][0] + dtm * w, mi[1] - dt * j[1][1], -dt * j[1][2] + dtm * vbx),
+                (-dt * j[2][0], -dt * j[2][1], mi[2] - dt * j[2][2]),
+            )
+            step = np.array(_solve3(lhs, rhs))
+            dv = g8 @ step
+            dvy = dv[4:]
+            # Globalisation (Newton alone cycles across the knees of the force curves):
+            # at most 1/_INV_DSLIP of slip ratio and 1/_INV_DBETA rad of slip angle per
+            # iterate, and a stop at a lateral sign change that starts where the side force is
+            # saturated
+            # (stick-slip, as in Drake's TAMSI solver); the next iterate linearises there.
+            absdv = np.abs(dv)
+            vy1 = vy + dvy
+            vxa = np.maximum(np.abs(vx), eps)
+            cross = (vy * vy1 < 0) & (np.abs(vy) > _LATERAL_LINEAR * vxa)
+            if not cross.any():
+                if bool((absdv <= tol * np.concatenate((scale, scale))).all()):
+                    q = q + step
+                    break  # converged (the common case: one iterate)
+                w8 = np.concatenate((_INV_DSLIP / scale, _INV_DBETA * vxa / (vxa * vxa + vy * vy)))
+                ratio = float((absdv * w8).max())
+                alpha = 1.0 / ratio if ratio > 1.0 else 1.0
+            else:
+                alpha = min(1.0, float((np.abs(vy) / absdv[4:])[cross].min()))
+            step = alpha * step
+            q = q + step
+        self._iterations = it
+        # Wheel forces at the accepted twist, linearised about the last iterate (lazily).
+        self._f_lin = (f0, self._dfx, self._dfy, step)
+        self._g8_used = g8
+        q_eff = q_w + self._jac @ step
+        if it > 1:
+            self._jac = None  # a hard substep: start the next one with a fresh Jacobian
+        self._torque, self._sinkage = torque[:4], sink[:4]
+        self._q = q
+        # Pose: semi-implicit Euler with the new twist, rotated at the mid-step heading.
+        vbx, vby, w = q.tolist()
+        yaw_mid = self._yaw + 0.5 * dt * w
+        c, s = math.cos(yaw_mid), math.sin(yaw_mid)
+        self._x += dt * (c * vbx - s * vby)
+        self._y += dt * (s * vbx + c * vby)
+        self._yaw += dt * w
+        self._t += dt
+        # Load transfer for the next substep from the wheel forces that acted in this one.
+        self._f_sum = (float(q_eff[0]), float(q_eff[1]))
+        self._loads = self._compute_loads()
+
+    def step(self, dt: float, steering_rad: np.ndarray, wheel_rate_rad_s: np.ndarray) -> None:
+        """Advance by dt [s] in equal substeps of at most step_s, with the motors' actual
+        steering angles [rad] and wheel rates [rad/s] (index 0..3 = wheel 1..4) held."""
+        if not math.isfinite(dt) or dt < 0:
+            raise ValueError(f"plant step dt: must be finite and >= 0 (got {dt})")
+        delta = np.asarray(steering_rad, dtype=float)
+        rate = np.asarray(wheel_rate_rad_s, dtype=float)
+        for name, arr in (("steering_rad", delta), ("wheel_rate_rad_s", rate)):
+            if arr.shape != (4,) or not np.isfinite(arr).all():
+                raise ValueError(f"plant step {name}: must be 4 finite values (got {arr!r})")
+        self._set_inputs(delta.copy(), self._radius * rate)
+        if dt == 0:
+            return
+        n = max(1, math.ceil(dt / self._step_s - 1e-9))
+        h = dt / n
+        for _ in range(n):
+            self._substep(h)
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def state(self) -> PlantState:
+        vbx, vby, w = (float(v) for v in self._q)
+        return PlantState(self._x, self._y, self._yaw, vbx, vby, w)
+
+    @property
+    def time_s(self) -> float:
+        return self._t
+
+    @property
+    def slope_rad(self) -> float:
+        return self._slope
+
+    @property
+    def yaw_rate_rad_s(self) -> float:
+        """Rotation rate about the slope normal (= the body z axis): what the gyro measures."""
+        return float(self._q[2])
+
+    @property
+    def newton_iterations(self) -> int:
+        """Newton iterations of the last substep (diagnostics, benchmarks)."""
+        return self._iterations
+
+    def pose(self) -> tuple[float, float, float]:
+        """(x, y, yaw) in the slope frame [m, m, rad]."""
+        return self._x, self._y, self._yaw
+
+    def body_velocity_world(self) -> np.ndarray:
+        """CG velocity (vx, vy) in the slope frame [m/s]."""
+        return kinematics.rotation(self._yaw) @ self._q[:2]
+
+    def wheel_velocities(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each wheel centre's velocity in its own steered frame (vx, vy) [m/s]."""
+        return self._gx @ self._q, self._gy @ self._q
+
+    def wheel_slips(self) -> tuple[np.ndarray, np.ndarray]:
+        """True slip ratios and slip angles [rad] of eqs 12-14 with the project's regularisation
+        (kinematics.LOW_SPEED_M_S): the ground truth an estimator is judged against."""
+        vx, vy = self.wheel_velocities()
+        return kinematics.slip_ratio(self._rw, vx), kinematics.slip_angle(vx, vy)
+
+    def normal_loads_n(self) -> np.ndarray:
+        """Normal load on each wheel [N] (used in the last substep's forces)."""
+        return self._loads.copy()
+
+    def wheel_forces_wheel_frame(self) -> np.ndarray:
+        """(4, 2) soil force on each wheel in its steered frame [N]: along the heading, left."""
+        if self._f_lin is None:
+            return np.zeros((4, 2))
+        f0, dfx, dfy, step = self._f_lin
+        step8 = self._g8_used @ step
+        return (f0 + dfx * step8[:4] + dfy * step8[4:]).T.copy()
+
+    def wheel_forces_body(self) -> np.ndarray:
+        """(4, 2) soil force on each wheel in the body frame (xb forward, yb left) [N]."""
+        c, s = np.cos(self._delta), np.sin(self._delta)
+        f = self.wheel_forces_wheel_frame()
+        fx, fy = f[:, 0], f[:, 1]
+        return np.column_stack([c * fx - s * fy, s * fx + c * fy])
+
+    def wheel_load_torques(self) -> np.ndarray:
+        """Soil torque on each wheel about its axle [N m], positive when it opposes forward
+        rotation: the torque the drive must deliver to hold the wheel's rate."""
+        return self._torque.copy()
+
+    def wheel_sinkages_m(self) -> np.ndarray:
+        return self._sinkage.copy()
+
+    def roll_pitch(self) -> tuple[float, float]:
+        """(roll, pitch) [rad] the inclinometers see at this heading on this slope."""
+        return kinematics.roll_pitch_on_slope(self._slope, self._yaw)

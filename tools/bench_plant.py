@@ -1,0 +1,121 @@
+"""Benchmark of firmware_sim.plant.RoverPlant: microseconds per 5 ms substep.
+
+Prints, all measured in this same run (the machine's speed and load cancel in the ratios):
+  baseline  a trivial integrator of the same rigid body with zero wheel forces (numpy twist,
+            gravity and Coriolis terms, semi-implicit Euler of the pose): the floor of any
+            Python+numpy plant
+  table     one evaluation of the wheel-force lookup table on 12 wheel states (what the plant
+            asks per Newton iterate)
+  plant/0   the plant with a zero force model on flat ground (its own work, no table)
+  plant     the plant with the real table (soil toyoura), per scenario
+and the real-time factor step_s / (time per substep). Usage: .venv/bin/python tools/bench_plant.py
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from firmware_sim.plant import PlantState, RoverPlant  # noqa: E402
+from rover_hil import config  # noqa: E402
+from rover_hil.lut_cache import load_or_build_table  # noqa: E402
+
+SUBSTEPS = 10_000  # 50 s of rover time at 5 ms: one accelerated run
+SYNC_S = 0.02
+
+
+def baseline(rover: config.RoverConfig, slope: float, n: int) -> float:
+    m, iz = rover.geometry.mass_kg, rover.geometry.yaw_inertia_kg_m2
+    w_sin = rover.weight_n * math.sin(slope)
+    q = np.zeros(3)
+    x = y = yaw = 0.0
+    dt = 0.005
+    t0 = time.perf_counter()
+    for _ in range(n):
+        f = np.zeros(3)  # zero wheel forces
+        vbx, vby, w = q.tolist()
+        g = np.array([-w_sin * math.sin(yaw), -w_sin * math.cos(yaw), 0.0])
+        cor = np.array([m * w * vby, -m * w * vbx, 0.0])
+        q = q + dt * (f + g + cor) / np.array([m, m, iz])
+        vbx, vby, w = q.tolist()
+        c, s = math.cos(yaw), math.sin(yaw)
+        x += dt * (c * vbx - s * vby)
+        y += dt * (s * vbx + c * vby)
+        yaw += dt * w
+    return (time.perf_counter() - t0) / n
+
+
+def time_plant(plant: RoverPlant, n: int, delta: np.ndarray, rates: np.ndarray) -> tuple:
+    steps = n // 4
+    its = 0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        plant.step(SYNC_S, delta, rates)
+        its += plant.newton_iterations
+    return (time.perf_counter() - t0) / (steps * 4), its / steps
+
+
+def main() -> int:
+    cfg = config.load()
+    rover = cfg.rover
+    slope = math.radians(10.0)
+    table = load_or_build_table(
+        config.load_soil(cfg.sim.plant.soil), rover.wheel, rover.environment.gravity_m_s2
+    )
+
+    def zero(load, s, beta):
+        z = np.zeros_like(s)
+        return z, z, z, z
+
+    base = baseline(rover, slope, SUBSTEPS)
+    w12, s12, b12 = np.full(12, 30.0), np.linspace(-1, 1, 12), np.linspace(-0.5, 0.5, 12)
+    t0 = time.perf_counter()
+    for _ in range(SUBSTEPS):
+        table.evaluate(w12, s12, b12)
+    t_table = (time.perf_counter() - t0) / SUBSTEPS
+    d0, w3 = np.zeros(4), np.full(4, 0.3)
+    t_zero, _ = time_plant(RoverPlant(rover, 0.0, zero), SUBSTEPS, d0, w3)
+
+    print(f"baseline (zero-force integrator): {base * 1e6:8.1f} us/substep")
+    print(f"table.evaluate on 12 states:      {t_table * 1e6:8.1f} us  ({t_table / base:5.1f}x)")
+    print(f"plant, zero force model:          {t_zero * 1e6:8.1f} us  ({t_zero / base:5.1f}x)")
+    scenarios = [
+        ("10 deg, straight, 0.3 rad/s", PlantState(), d0, w3),
+        ("10 deg, steered 10 deg", PlantState(), np.full(4, math.radians(10)), w3),
+        ("10 deg, locked wheels (hold)", PlantState(), d0, np.zeros(4)),
+    ]
+    for name, st, d, w in scenarios:
+        plant = RoverPlant(rover, slope, table.evaluate, state=st)
+        t, its = time_plant(plant, SUBSTEPS, d, w)
+        print(
+            f"plant, table, {name:30s} {t * 1e6:8.1f} us  ({t / base:5.1f}x baseline)  "
+            f"Newton iterates (last substep of a SYNC) {its:4.2f}  real time x{0.005 / t:6.0f}"
+        )
+    # Randomised commands changing every SYNC (a controller that never sits still).
+    rng = np.random.default_rng(0)
+    plant = RoverPlant(rover, slope, table.evaluate)
+    n_sync = SUBSTEPS // 4
+    cmds = [(rng.uniform(-0.5, 0.5, 4), rng.uniform(-3, 3, 4)) for _ in range(n_sync // 10 + 1)]
+    its = 0
+    t0 = time.perf_counter()
+    for k in range(n_sync):
+        d, w = cmds[k // 10]
+        plant.step(SYNC_S, d, w)
+        its += plant.newton_iterations
+    t = (time.perf_counter() - t0) / SUBSTEPS
+    print(
+        f"plant, table, {'random commands every 0.2 s':30s} {t * 1e6:8.1f} us  "
+        f"({t / base:5.1f}x baseline)  last-substep iterates {its / n_sync:4.2f}  "
+        f"real time x{0.005 / t:6.0f}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
