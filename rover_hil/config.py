@@ -253,6 +253,8 @@ class BusConfig:
     ]
     channel: str
     bitrate: int = num(gt=0, le=1_000_000)
+    # The far end is a firmware-sim process: its serial ptys and camera socket are linked here.
+    sim_link_dir: str | None = None
 
 
 @dataclass(frozen=True)
@@ -340,7 +342,9 @@ class SimMotors:
     drive_inertia_kg_m2: float = num(gt=0)
     drive_velocity_tau_s: float = num(gt=0)
     steer_position_tau_s: float = num(gt=0)
-    steer_rate_max_deg_s: float | None = num(None, gt=0)  # None: rover.limits.steering_rate_max_deg_s
+    steer_rate_max_deg_s: float | None = num(
+        None, gt=0
+    )  # None: rover.limits.steering_rate_max_deg_s
 
 
 @dataclass(frozen=True)
@@ -350,6 +354,7 @@ class SimConfig:
     camera: SimCamera
     seed: int = num(ge=0)
     motors: SimMotors
+
 
 # --------------------------------------------------------------------------- all of it
 @dataclass(frozen=True)

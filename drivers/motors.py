@@ -1,0 +1,681 @@
+"""Async CiA 402 master for the rover's eight motors (canopen over any python-can bus).
+
+Boot: wait for boot-up or heartbeat of every node (NMT reset communication first, so every
+live node answers with a boot-up), read identity and units, configure over SDO (mode,
+heartbeat producer/consumer, 0x6007, limits, PDO maps), NMT start, walk CiA 402 to
+OPERATION ENABLED. The walk uses SDO controlword writes, not canopen's BaseNode402: that
+never sends a SYNC-type controlword RPDO before it is started and would time out.
+
+Cycle: `sync()` sends ONE SYNC (the runtime's 50 Hz loop is the SYNC timer); the drives
+answer with TPDO1 (statusword, position) and TPDO2 (velocity, torque); `wait_feedback()`
+returns once every enabled node answered the latest SYNC. `set_targets()` sends RPDO1
+(controlword, target) which the drives actuate on the next SYNC.
+
+Supervision: heartbeat consumer per node on the wall clock, EMCY decoded to names, bus
+errors and bus-off, boot-ups, state changes: DriveEvent objects for the safety supervisor.
+
+Threads: canopen's Notifier thread runs the frame callbacks; they only update small state
+under a lock and wake the event loop once per SYNC cycle. Blocking SDO transfers run in
+worker threads (asyncio.to_thread), one per node in parallel.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import logging
+import struct
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import canopen
+import numpy as np
+from canopen.sdo import SdoAbortedError, SdoCommunicationError
+
+from drivers import cia402 as p
+from drivers.can_bus import BusOpenError, open_bus
+from rover_hil.config import WHEEL_NAMES, Config
+
+log = logging.getLogger(__name__)
+
+DEFAULT_EDS = Path(__file__).resolve().parent.parent / "config" / "drives.eds"
+WATCHDOG_PERIOD_S = 0.02  # heartbeat timeout check; detection latency <= this
+STATE_POLL_S = 0.005  # statusword polling during the CiA 402 walk
+CAN_ERR_BUSOFF = 0x040  # SocketCAN error class bit in an error frame's ID
+
+
+class DriveError(Exception):
+    """A drive or bus failure; the message is one line naming the node and the object."""
+
+
+@dataclass(frozen=True)
+class DriveFeedback:
+    steering_rad: np.ndarray  # (4,) steering angles, wheel order
+    wheel_rate_rad_s: np.ndarray  # (4,)
+    wheel_angle_rad: np.ndarray  # (4,) accumulated wheel rotation
+    torque_nm: np.ndarray  # (4,) drive motors, wheel side
+    steering_rate_rad_s: np.ndarray  # (4,)
+    steer_torque_nm: np.ndarray  # (4,) as the steering drives report it
+    statusword: dict[int, int]
+    state: dict[int, str]
+    rx_time: dict[int, float]  # time.monotonic() of the node's last complete TPDO set
+    sync_count: int  # SYNCs sent so far
+    node_sync: dict[int, int]  # the SYNC each node's latest complete answer belongs to
+    fresh: dict[int, bool]  # the node answered the latest SYNC
+
+
+@dataclass(frozen=True)
+class DriveEvent:
+    kind: str  # heartbeat_lost, emcy, bus_error, bus_off, boot_up, fault, state
+    node_id: int | None
+    detail: str
+    wall_time: float  # time.time()
+
+
+class _Node:
+    """Master-side view of one drive."""
+
+    def __init__(self, nid: int, kind: str, wheel: int, remote: canopen.RemoteNode):
+        self.id = nid
+        self.kind = kind
+        self.wheel = wheel
+        self.remote = remote
+        self.units: p.Units | None = None
+        self.cw = p.CMD_DISABLE_VOLTAGE  # the controlword every RPDO carries
+        self.sw = 0
+        self.state: p.State | None = None
+        self.pos = self.vel = self.torque = 0
+        self.got = 0  # TPDOs (bit k = TPDO k+1) received since the latest SYNC
+        self.rx_time = 0.0
+        self.node_sync = 0
+        self.hb_last: float | None = None
+        self.nmt_state: int | None = None
+        self.present = False
+        self.booted = False
+        self.lost = False
+        self.active = False  # configured, started, enabled: expected to answer SYNCs
+        self.identity: tuple[int, int, int, int] | None = None
+
+    @property
+    def name(self) -> str:
+        motor = "drive" if self.kind == "drive" else "steering"
+        return f"node {self.id} ({motor} {WHEEL_NAMES[self.wheel]})"
+
+
+class _ErrorListener(can.Listener):
+    def __init__(self, master: MotorController) -> None:
+        self.master = master
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            kind = "bus_off" if msg.arbitration_id & CAN_ERR_BUSOFF else "bus_error"
+            self.master._emit(kind, None, f"error frame 0x{msg.arbitration_id:X} {msg.data.hex()}")
+
+    def on_error(self, exc: Exception) -> None:
+        self.master._emit("bus_error", None, f"receive failed: {exc}")
+
+
+class MotorController:
+    """The CANopen master of the eight drives of config/drives.yaml."""
+
+    def __init__(
+        self, cfg: Config, bus: can.BusABC | None = None, eds_path: Path | None = None
+    ) -> None:
+        self.cfg = cfg
+        d = cfg.drives
+        self._own_bus = bus is None
+        if bus is None:
+            try:
+                bus = open_bus(cfg.bus)
+            except BusOpenError as e:
+                raise DriveError(str(e)) from None
+        self.bus = bus
+        self.network = canopen.Network(bus)
+        self.network.NOTIFIER_CYCLE = 0.05  # recv timeout of the notifier thread: quick close()
+        eds = str(eds_path or DEFAULT_EDS)
+        self.nodes: dict[int, _Node] = {}
+        for kind, ids in (("drive", d.drive_node_ids), ("steer", d.steer_node_ids)):
+            for wheel, nid in enumerate(ids):
+                remote = canopen.RemoteNode(nid, canopen.import_od(eds, nid))
+                remote.sdo.RESPONSE_TIMEOUT = d.sdo_timeout_s
+                self.network.add_node(remote)
+                self.nodes[nid] = _Node(nid, kind, wheel, remote)
+        self._drive_nodes = [self.nodes[n] for n in d.drive_node_ids]
+        self._steer_nodes = [self.nodes[n] for n in d.steer_node_ids]
+        self._lock = threading.Lock()
+        self._events: collections.deque[DriveEvent] = collections.deque()
+        self._tpdo: dict[int, tuple[_Node, int, struct.Struct]] = {}
+        self._sync_count = 0
+        self._pending = 0
+        self._waiter: tuple[asyncio.AbstractEventLoop, asyncio.Future] | None = None
+        self._sync_msg = can.Message(arbitration_id=p.SYNC_COB_ID, data=b"", is_extended_id=False)
+        self._rpdo_struct = struct.Struct(p.RPDO_STRUCT)
+        self._last_sync_time = 0.0
+        self._hb_task: canopen.network.PeriodicMessageTask | None = None
+        self._watchdog: asyncio.Task | None = None
+        self._connected = False
+        self._hb_timeout_s = d.heartbeat_timeout_ms / 1000.0
+        self._limits = cfg.rover.limits
+
+    # ----------------------------------------------------------------- boot
+    async def start(self) -> None:
+        """Boot, configure and enable all eight drives; DriveError on any failure."""
+        d = self.cfg.drives
+        self._connect()
+        self.network.send_message(p.NMT_COB_ID, bytes([0x82, 0]))  # reset communication, all
+        deadline = time.monotonic() + d.boot_timeout_s
+        while time.monotonic() < deadline:
+            if all(n.present for n in self.nodes.values()):
+                break
+            await asyncio.sleep(0.01)
+        missing = [n for n in self.nodes.values() if not n.present]
+        if missing:
+            names = ", ".join(n.name for n in missing)
+            raise DriveError(
+                f"boot: no boot-up or heartbeat within {d.boot_timeout_s:g} s from {names}"
+            )
+        self._hb_task = self.network.send_periodic(
+            p.HEARTBEAT_BASE + d.master_node_id, bytes([0x05]), d.master_heartbeat_ms / 1000.0
+        )
+        await asyncio.gather(*(self._bring_up(n) for n in self.nodes.values()))
+        self._watchdog = asyncio.get_running_loop().create_task(self._watch())
+
+    async def _bring_up(self, n: _Node) -> None:
+        await asyncio.to_thread(self._configure, n)
+        n.remote.nmt.send_command(0x01)  # NMT start
+        await asyncio.to_thread(self._enable, n)
+        with self._lock:
+            n.booted = False
+            n.active = True
+        self._send_rpdo(n, 0)  # prime RPDO1: controlword as walked, zero target
+
+    async def recover_node(self, node_id: int) -> None:
+        """Configure, start and enable one node again (after a reboot or a lost heartbeat)."""
+        n = self._node(node_id)
+        with self._lock:
+            n.active = False
+        await self._bring_up(n)
+
+    def _configure(self, n: _Node) -> None:
+        d = self.cfg.drives
+        r = n.remote
+        devtype = self._read(n, p.DEVICE_TYPE, 0, "device type")
+        if devtype & 0xFFFF != p.DEVICE_PROFILE_402:
+            raise DriveError(f"{n.name}: 0x1000 device type 0x{devtype:08X} is not CiA 402")
+        n.identity = tuple(self._read(n, p.IDENTITY, k, "identity") for k in (1, 2, 3, 4))
+        cpr = self._read(n, p.ENCODER_RESOLUTION, 1, "encoder increments")
+        revs = self._read(n, p.ENCODER_RESOLUTION, 2, "motor revolutions")
+        g_motor = self._read(n, p.GEAR_RATIO, 1, "gear motor revolutions")
+        g_shaft = self._read(n, p.GEAR_RATIO, 2, "gear shaft revolutions")
+        gear = d.drive_gear_ratio if n.kind == "drive" else d.steer_gear_ratio
+        if revs == 0 or g_shaft == 0 or cpr / revs != d.encoder_counts_per_rev:
+            raise DriveError(
+                f"{n.name}: 0x608F encoder resolution {cpr}/{revs} != drives.yaml "
+                f"encoder_counts_per_rev {d.encoder_counts_per_rev}"
+            )
+        if abs(g_motor / g_shaft - gear) > 1e-6 * gear:
+            raise DriveError(
+                f"{n.name}: 0x6091 gear ratio {g_motor}/{g_shaft} != drives.yaml {gear:g}"
+            )
+        rated = self._read(n, p.RATED_TORQUE, 0, "motor rated torque")
+        if rated <= 0:
+            raise DriveError(f"{n.name}: 0x6076 motor rated torque is 0")
+        u = p.units_for(d, n.kind, float(rated))
+        n.units = u
+        w = self._write
+        w(n, p.PRODUCER_HEARTBEAT, 0, d.heartbeat_producer_ms, "producer heartbeat time")
+        w(n, p.CONSUMER_HEARTBEAT, 1, (d.master_node_id << 16) | d.heartbeat_timeout_ms,
+          "consumer heartbeat time")  # fmt: skip
+        w(n, p.ABORT_CONNECTION, 0, d.abort_connection_option, "abort connection option")
+        mode = d.drive_mode if n.kind == "drive" else d.steer_mode
+        w(n, p.MODES_OF_OPERATION, 0, mode, "modes of operation")
+        shown = self._read(n, p.MODES_DISPLAY, 0, "modes of operation display")
+        if shown != mode:
+            raise DriveError(f"{n.name}: 0x6061 shows mode {shown}, 0x6060 was set to {mode}")
+        qs = int(u.rad_s2_to_counts_s2(d.quick_stop_decel_rad_s2))
+        w(n, p.QUICK_STOP_DECEL, 0, qs, "quick stop deceleration")
+        if n.kind == "drive":
+            vmax = int(u.rad_s_to_counts_s(self._limits.wheel_rate_max_rad_s))
+            acc = int(u.rad_s2_to_counts_s2(d.drive_profile_accel_rad_s2))
+            w(n, p.MAX_PROFILE_VELOCITY, 0, vmax, "max profile velocity")
+            w(n, p.PROFILE_ACCEL, 0, acc, "profile acceleration")
+            w(n, p.PROFILE_DECEL, 0, acc, "profile deceleration")
+            w(n, p.TARGET_VELOCITY, 0, 0, "target velocity")
+            rpdo = p.RPDO_DRIVE
+        else:
+            vmax = int(u.rad_s_to_counts_s(np.radians(self._limits.steering_rate_max_deg_s)))
+            lim = int(u.rad_to_counts(np.radians(self._limits.steering_max_deg)))
+            w(n, p.MAX_PROFILE_VELOCITY, 0, vmax, "max profile velocity")
+            w(n, p.SOFTWARE_LIMITS, 1, -lim, "min position limit")
+            w(n, p.SOFTWARE_LIMITS, 2, lim, "max position limit")
+            w(n, p.TARGET_POSITION, 0, 0, "target position")
+            rpdo = p.RPDO_STEER
+        for k, layout in enumerate(p.TPDO_LAYOUT):
+            self._map_pdo(n, p.TPDO_COMM + k, p.TPDO_MAP + k, p.TPDO_BASE[k] + n.id, layout)
+        self._map_pdo(n, p.RPDO_COMM, p.RPDO_MAP, p.RPDO_BASE[0] + n.id, rpdo)
+        if p.RPDO_COMM + 1 in r.object_dictionary:  # unused RPDO2 off
+            w(n, p.RPDO_COMM + 1, 1, p.PDO_NOT_VALID | (p.RPDO_BASE[1] + n.id), "RPDO2 COB-ID")
+        with self._lock:
+            for k, fmt in enumerate(p.TPDO_STRUCT):
+                self._tpdo[p.TPDO_BASE[k] + n.id] = (n, k, struct.Struct(fmt))
+
+    def _map_pdo(self, n: _Node, comm: int, mapping: int, cob: int, layout: tuple) -> None:
+        w = self._write
+        w(n, comm, 1, p.PDO_NOT_VALID | cob, f"0x{comm:04X} COB-ID (disable)")
+        w(n, comm, 2, p.SYNC_TRANSMISSION, f"0x{comm:04X} transmission type")
+        w(n, mapping, 0, 0, f"0x{mapping:04X} number of entries")
+        for k, (index, sub, bits) in enumerate(layout, start=1):
+            w(n, mapping, k, p.mapping_entry(index, sub, bits), f"0x{mapping:04X} entry {k}")
+        w(n, mapping, 0, len(layout), f"0x{mapping:04X} number of entries")
+        w(n, comm, 1, cob, f"0x{comm:04X} COB-ID (enable)")
+
+    def _sdo_var(self, n: _Node, index: int, sub: int) -> canopen.variable.Variable:
+        obj = n.remote.sdo[index]
+        return obj[sub] if not isinstance(obj.od, canopen.objectdictionary.ODVariable) else obj
+
+    def _read(self, n: _Node, index: int, sub: int, what: str) -> int:
+        try:
+            return self._sdo_var(n, index, sub).raw
+        except (SdoAbortedError, SdoCommunicationError, KeyError) as e:
+            raise DriveError(f"{n.name}: SDO read 0x{index:04X}:{sub} {what} failed: {e}") from None
+
+    def _write(self, n: _Node, index: int, sub: int, value: int, what: str) -> None:
+        try:
+            self._sdo_var(n, index, sub).raw = value
+        except (SdoAbortedError, SdoCommunicationError, KeyError) as e:
+            raise DriveError(
+                f"{n.name}: SDO write 0x{index:04X}:{sub} {what} = {value} failed: {e}"
+            ) from None
+
+    # ----------------------------------------------------------------- CiA 402 walk
+    def _state_now(self, n: _Node) -> p.State | None:
+        return p.decode_state(self._read(n, p.STATUSWORD, 0, "statusword"))
+
+    def _command(self, n: _Node, cw: int, expect: p.State, what: str) -> None:
+        self._write(n, p.CONTROLWORD, 0, cw, f"controlword ({what})")
+        n.cw = cw
+        deadline = time.monotonic() + self.cfg.drives.state_timeout_s
+        while True:
+            state = self._state_now(n)
+            if state is expect:
+                return
+            if time.monotonic() > deadline:
+                shown = state.value if state else "an undefined state"
+                raise DriveError(
+                    f"{n.name}: 0x6041 statusword shows {shown} after {what}, "
+                    f"expected {expect.value}"
+                )
+            time.sleep(STATE_POLL_S)
+
+    def _enable(self, n: _Node) -> None:
+        S = p.State
+        state = self._state_now(n)
+        if state in (S.FAULT, S.FAULT_REACTION_ACTIVE):
+            self._fault_reset(n)
+            state = S.SWITCH_ON_DISABLED
+        if state is S.OPERATION_ENABLED:
+            n.cw = p.CMD_ENABLE_OPERATION
+            return
+        if state is S.QUICK_STOP_ACTIVE:
+            self._command(n, p.CMD_DISABLE_VOLTAGE, S.SWITCH_ON_DISABLED, "disable voltage")
+            state = S.SWITCH_ON_DISABLED
+        if state is S.SWITCH_ON_DISABLED:
+            self._command(n, p.CMD_SHUTDOWN, S.READY_TO_SWITCH_ON, "shutdown")
+            state = S.READY_TO_SWITCH_ON
+        if state is S.READY_TO_SWITCH_ON:
+            self._command(n, p.CMD_SWITCH_ON, S.SWITCHED_ON, "switch on")
+        self._command(n, p.CMD_ENABLE_OPERATION, S.OPERATION_ENABLED, "enable operation")
+
+    def _fault_reset(self, n: _Node) -> None:
+        self._write(n, p.CONTROLWORD, 0, p.CMD_DISABLE_VOLTAGE, "controlword (before reset)")
+        self._command(n, p.CMD_FAULT_RESET, p.State.SWITCH_ON_DISABLED, "fault reset")
+        n.cw = p.CMD_DISABLE_VOLTAGE
+
+    async def reset_fault(self, node_id: int, enable: bool = True) -> None:
+        """Fault reset (controlword bit 7 edge), then back to OPERATION ENABLED if `enable`."""
+        n = self._node(node_id)
+        await asyncio.to_thread(self._fault_reset, n)
+        if enable:
+            await asyncio.to_thread(self._enable, n)
+            with self._lock:
+                n.active = True
+
+    async def enable(self, node_id: int) -> None:
+        """Walk one node to OPERATION ENABLED (e.g. after a quick stop)."""
+        n = self._node(node_id)
+        await asyncio.to_thread(self._enable, n)
+        with self._lock:
+            n.active = True
+
+    # ----------------------------------------------------------------- cycle
+    def sync(self) -> None:
+        """Transmit one SYNC now; the TPDOs answering it are collected for wait_feedback()."""
+        self._check_heartbeats()
+        with self._lock:
+            self._sync_count += 1
+            pending = 0
+            for n in self.nodes.values():
+                n.got = 0
+                pending += n.active
+            self._pending = pending
+        self._last_sync_time = time.monotonic()
+        self._send(self._sync_msg)
+
+    async def wait_feedback(self, timeout_s: float) -> DriveFeedback:
+        """Feedback once every enabled node answered the latest SYNC, or at the timeout."""
+        loop = asyncio.get_running_loop()
+        with self._lock:
+            if self._pending <= 0:
+                return self.feedback()
+            fut = loop.create_future()
+            self._waiter = (loop, fut)
+        try:
+            await asyncio.wait_for(fut, timeout_s)
+        except TimeoutError:
+            pass
+        finally:
+            with self._lock:
+                self._waiter = None
+        return self.feedback()
+
+    def feedback(self) -> DriveFeedback:
+        with self._lock:
+            nodes = list(self.nodes.values())
+            raw = {n.id: (n.sw, n.pos, n.vel, n.torque, n.rx_time, n.node_sync) for n in nodes}
+            count = self._sync_count
+        dn, sn = self._drive_nodes, self._steer_nodes
+        du, su = self._units(dn), self._units(sn)
+        col = lambda ns, k: [raw[n.id][k] for n in ns]  # noqa: E731
+
+        def state_name(sw: int) -> str:
+            st = p.decode_state(sw)
+            return st.value if st else f"UNDEFINED 0x{sw:04X}"
+
+        return DriveFeedback(
+            steering_rad=su.counts_to_rad(col(sn, 1)),
+            wheel_rate_rad_s=du.counts_s_to_rad_s(col(dn, 2)),
+            wheel_angle_rad=du.counts_to_rad(col(dn, 1)),
+            torque_nm=du.torque_to_nm(col(dn, 3)),
+            steering_rate_rad_s=su.counts_s_to_rad_s(col(sn, 2)),
+            steer_torque_nm=su.torque_to_nm(col(sn, 3)),
+            statusword={i: v[0] for i, v in raw.items()},
+            state={i: state_name(v[0]) for i, v in raw.items()},
+            rx_time={i: v[4] for i, v in raw.items()},
+            sync_count=count,
+            node_sync={i: v[5] for i, v in raw.items()},
+            fresh={i: v[5] == count for i, v in raw.items()},
+        )
+
+    def _units(self, nodes: list[_Node]) -> p.Units:
+        for n in nodes:
+            if n.units is not None:
+                return n.units
+        raise DriveError("feedback: drives not configured yet (call start() first)")
+
+    def set_targets(self, steering_rad: np.ndarray, wheel_rate_rad_s: np.ndarray) -> None:
+        """Send RPDO1 to every enabled node; the drives use the targets from the next SYNC."""
+        s = np.asarray(steering_rad, dtype=float)
+        w = np.asarray(wheel_rate_rad_s, dtype=float)
+        for name, v in (("steering_rad", s), ("wheel_rate_rad_s", w)):
+            if v.shape != (4,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"set_targets: {name} must be 4 finite values (got {v!r})")
+        lim = self._limits
+        s = np.clip(s, -np.radians(lim.steering_max_deg), np.radians(lim.steering_max_deg))
+        w = np.clip(w, -lim.wheel_rate_max_rad_s, lim.wheel_rate_max_rad_s)
+        sc = self._units(self._steer_nodes).rad_to_counts(s).tolist()
+        wc = self._units(self._drive_nodes).rad_s_to_counts_s(w).tolist()
+        for nodes, counts in ((self._drive_nodes, wc), (self._steer_nodes, sc)):
+            for n, c in zip(nodes, counts, strict=True):
+                if n.active:
+                    self._send_rpdo(n, c)
+
+    def _send_rpdo(self, n: _Node, target: int) -> None:
+        data = self._rpdo_struct.pack(n.cw, target)
+        self._send(
+            can.Message(arbitration_id=p.RPDO_BASE[0] + n.id, data=data, is_extended_id=False)
+        )
+
+    def _send(self, msg: can.Message) -> None:
+        try:
+            with self.network.send_lock:
+                self.bus.send(msg)
+        except can.CanError as e:
+            self._emit("bus_error", None, f"send 0x{msg.arbitration_id:03X} failed: {e}")
+
+    # ----------------------------------------------------------------- receive callbacks
+    def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        entry = self._tpdo.get(can_id)
+        if entry is None:
+            return
+        n, k, st = entry
+        if len(data) < st.size:
+            self._emit("bus_error", n.id, f"{n.name}: TPDO{k + 1} has {len(data)} bytes")
+            return
+        a, b = st.unpack_from(data)
+        now = time.monotonic()
+        wake = None
+        change = None
+        with self._lock:
+            if k == 0:
+                if a != n.sw or n.state is None:
+                    change = (n.state, p.decode_state(a))
+                    n.state = change[1]
+                n.sw, n.pos = a, b
+            else:
+                n.vel, n.torque = a, b
+            n.got |= 1 << k
+            if n.got == 0b11:
+                n.got = 0b111  # counted once
+                n.rx_time = now
+                n.node_sync = self._sync_count
+                if n.active:
+                    self._pending -= 1
+                    if self._pending == 0 and self._waiter is not None:
+                        wake = self._waiter
+        if change is not None and change[0] is not change[1]:
+            self._state_changed(n, *change)
+        if wake is not None:
+            wake[0].call_soon_threadsafe(_resolve, wake[1])
+
+    def _state_changed(self, n: _Node, old: p.State | None, new: p.State | None) -> None:
+        S = p.State
+        name = new.value if new else f"undefined statusword 0x{n.sw:04X}"
+        detail = f"{n.name}: {old.value if old else 'unknown'} -> {name}"
+        if new in (S.FAULT, S.FAULT_REACTION_ACTIVE):
+            self._emit("fault", n.id, detail)
+        else:
+            self._emit("state", n.id, detail)
+        if old is S.OPERATION_ENABLED and n.cw == p.CMD_ENABLE_OPERATION:
+            # the drive left OPERATION ENABLED on its own (heartbeat loss, fault): stop asking
+            # for it, so that it does not re-enable by itself; enable()/reset_fault() do that
+            n.cw = p.CMD_QUICK_STOP if new is S.QUICK_STOP_ACTIVE else p.CMD_DISABLE_VOLTAGE
+
+    def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        n = self.nodes.get(can_id - p.HEARTBEAT_BASE)
+        if n is None or not data:
+            return
+        state = data[0] & 0x7F
+        now = time.monotonic()
+        events = []
+        with self._lock:
+            n.hb_last = now
+            n.present = True
+            n.nmt_state = state
+            if n.lost:
+                n.lost = False
+                events.append(("state", f"{n.name}: heartbeat back (NMT state {state})"))
+            if state == 0:
+                n.booted = True
+                if n.active:
+                    n.active = False  # it lost its configuration: recover_node() needed
+                events.append(("boot_up", f"{n.name}: boot-up"))
+        for kind, detail in events:
+            self._emit(kind, n.id, detail)
+
+    def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        n = self.nodes.get(can_id - p.EMCY_BASE)
+        if n is None or len(data) < 3:
+            return
+        code, reg = struct.unpack_from("<HB", data)
+        self._emit(
+            "emcy",
+            n.id,
+            f"{n.name}: EMCY 0x{code:04X} {p.emcy_name(code)} (error register 0x{reg:02X})",
+        )
+
+    def _check_heartbeats(self) -> None:
+        if not self._connected:
+            return
+        now = time.monotonic()
+        lost = []
+        with self._lock:
+            for n in self.nodes.values():
+                if n.hb_last is not None and not n.lost and now - n.hb_last > self._hb_timeout_s:
+                    n.lost = True
+                    n.active = False
+                    lost.append((n, now - n.hb_last))
+        for n, age in lost:
+            self._emit(
+                "heartbeat_lost",
+                n.id,
+                f"{n.name}: no heartbeat for {age:.3f} s (timeout {self._hb_timeout_s:g} s)",
+            )
+
+    async def _watch(self) -> None:
+        while True:
+            await asyncio.sleep(WATCHDOG_PERIOD_S)
+            self._check_heartbeats()
+
+    def _emit(self, kind: str, node_id: int | None, detail: str) -> None:
+        self._events.append(DriveEvent(kind, node_id, detail, time.time()))
+
+    def drain_events(self) -> list[DriveEvent]:
+        """Every event since the previous call, oldest first."""
+        self._check_heartbeats()
+        out = []
+        while self._events:
+            out.append(self._events.popleft())
+        return out
+
+    # ----------------------------------------------------------------- stop
+    async def safe_stop(self) -> None:
+        """Quick stop all, zero targets, wait for the wheels to stand, then disable voltage."""
+        nodes = [n for n in self.nodes.values() if n.present and not n.lost]
+        errors: list[str] = []
+
+        async def each(fn, n: _Node) -> None:  # noqa: ANN001
+            try:
+                await asyncio.to_thread(fn, n)
+            except DriveError as e:
+                errors.append(str(e))
+
+        await asyncio.gather(*(each(self._quick_stop, n) for n in nodes))
+        for n in nodes:
+            if n.active:
+                self._send_rpdo(n, 0)
+        d = self.cfg.drives
+        period = 1.0 / self.cfg.control.loops.sensor_hz
+        ramp_s = self._limits.wheel_rate_max_rad_s / d.quick_stop_decel_rad_s2
+        deadline = time.monotonic() + 2.0 * ramp_s + d.state_timeout_s
+        drive_nodes = [n for n in nodes if n.kind == "drive"]
+        while time.monotonic() < deadline and drive_nodes:
+            if time.monotonic() - self._last_sync_time > 2 * period:
+                self.sync()  # the runtime loop is not running: keep the drives' clock going
+            vel = await asyncio.gather(
+                *(asyncio.to_thread(self._read, n, p.VELOCITY_ACTUAL, 0, "velocity") for n in drive_nodes),
+                return_exceptions=True,
+            )  # fmt: skip
+            if all(isinstance(v, int) and v == 0 for v in vel):
+                break
+            await asyncio.sleep(period)
+        await asyncio.gather(*(each(self._disable, n) for n in nodes))
+        with self._lock:
+            for n in nodes:
+                n.active = False
+        if errors:
+            raise DriveError(
+                f"safe stop: {errors[0]}"
+                + (f" (+{len(errors) - 1} more)" if len(errors) > 1 else "")
+            )
+
+    def _quick_stop(self, n: _Node) -> None:
+        state = self._state_now(n)
+        if state is p.State.OPERATION_ENABLED:
+            self._command(n, p.CMD_QUICK_STOP, p.State.QUICK_STOP_ACTIVE, "quick stop")
+
+    def _disable(self, n: _Node) -> None:
+        state = self._state_now(n)
+        if state not in (p.State.FAULT, p.State.FAULT_REACTION_ACTIVE, p.State.SWITCH_ON_DISABLED):
+            self._command(n, p.CMD_DISABLE_VOLTAGE, p.State.SWITCH_ON_DISABLED, "disable voltage")
+        else:
+            n.cw = p.CMD_DISABLE_VOLTAGE
+
+    async def close(self) -> None:
+        """Safe stop if enabled, switch off the drives' consumer, stop heartbeat, disconnect."""
+        if not self._connected:
+            return
+        try:
+            if any(n.active for n in self.nodes.values()):
+                await self.safe_stop()
+        except DriveError as e:
+            log.warning("%s", e)
+        alive = [n for n in self.nodes.values() if n.present and not n.lost and n.units]
+        for n in alive:  # so that our heartbeat stopping is not taken for a lost master
+            try:
+                await asyncio.to_thread(
+                    self._write, n, p.CONSUMER_HEARTBEAT, 1, 0, "consumer heartbeat time"
+                )
+            except DriveError as e:
+                log.warning("%s", e)
+        if self._watchdog is not None:
+            self._watchdog.cancel()
+            try:
+                await self._watchdog
+            except asyncio.CancelledError:
+                pass
+            self._watchdog = None
+        if self._hb_task is not None:
+            self._hb_task.stop()
+            self._hb_task = None
+        if self.network.notifier is not None:
+            self.network.notifier.stop(1.0)
+        if self._own_bus:
+            self.bus.shutdown()
+        self._connected = False
+
+    # ----------------------------------------------------------------- misc
+    def _connect(self) -> None:
+        if self._connected:
+            return
+        self.network.connect()  # the bus is given: this only makes the bus's one Notifier
+        self.network.notifier.add_listener(_ErrorListener(self))
+        for n in self.nodes.values():
+            self.network.subscribe(p.HEARTBEAT_BASE + n.id, self._on_heartbeat)
+            self.network.subscribe(p.EMCY_BASE + n.id, self._on_emcy)
+            for base in p.TPDO_BASE:
+                self.network.subscribe(base + n.id, self._on_tpdo)
+        self._connected = True
+
+    def _node(self, node_id: int) -> _Node:
+        try:
+            return self.nodes[node_id]
+        except KeyError:
+            raise DriveError(f"node {node_id}: not one of the drives in drives.yaml") from None
+
+    def identity(self, node_id: int) -> tuple[int, int, int, int] | None:
+        """0x1018 (vendor, product, revision, serial) as read at configuration."""
+        return self._node(node_id).identity
+
+    def suspend_heartbeat(self) -> None:
+        """Stop the master's heartbeat (fault injection: the drives must react per 0x6007)."""
+        if self._hb_task is not None:
+            self._hb_task.stop()
+            self._hb_task = None
+
+
+def _resolve(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(None)

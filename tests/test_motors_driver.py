@@ -1,0 +1,216 @@
+"""The async CiA 402 master (drivers/motors.py) against firmware_sim's drives, virtual bus."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+import uuid
+from collections.abc import Awaitable, Callable
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from drivers import cia402 as p
+from drivers.motors import DriveError, DriveFeedback, MotorController
+from firmware_sim.drives import DriveArray
+from rover_hil import config
+
+pytestmark = pytest.mark.timeout(60)
+EDS = Path(__file__).resolve().parent.parent / "config" / "drives.eds"
+
+
+def run(
+    body: Callable[[MotorController, DriveArray, config.Config], Awaitable[None]],
+    overrides: list[str] = (),  # type: ignore[assignment]
+    before_start: Callable[[DriveArray], None] | None = None,
+    start: bool = True,
+) -> None:
+    cfg = config.load(overrides=list(overrides))
+    channel = f"mc-{uuid.uuid4().hex}"
+    sim_bus = can.Bus(interface="virtual", channel=channel)
+    bus = can.Bus(interface="virtual", channel=channel)
+    drives = DriveArray(sim_bus, cfg, EDS)
+    drives.start()
+    if before_start:
+        before_start(drives)
+    mc = MotorController(cfg, bus, EDS)
+
+    async def main() -> None:
+        try:
+            if start:
+                await mc.start()
+            await body(mc, drives, cfg)
+        finally:
+            await mc.close()
+
+    try:
+        asyncio.run(main())
+    finally:
+        drives.stop()
+        bus.shutdown()
+        sim_bus.shutdown()
+
+
+async def cycles(mc: MotorController, n: int, timeout: float = 0.2) -> DriveFeedback:
+    fb = mc.feedback()
+    for _ in range(n):
+        mc.sync()
+        fb = await mc.wait_feedback(timeout)
+    return fb
+
+
+def test_boot_configure_enable_and_stream() -> None:
+    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+        events = mc.drain_events()
+        assert {e.node_id for e in events if e.kind == "boot_up"} == set(range(1, 9))
+        for nid in range(1, 9):
+            assert drives.state(nid) is p.State.OPERATION_ENABLED
+            assert drives.nmt_state(nid) == "OPERATIONAL"
+            assert mc.identity(nid)[3] == nid  # serial number from 0x1018
+        steer = np.radians([10.0, -5.0, 5.0, -10.0])
+        rate = np.array([1.0, 1.2, 1.4, 1.6])
+        mc.set_targets(steer, rate)
+        fb = await cycles(mc, 60)
+        assert all(fb.fresh.values()) and fb.sync_count == 60
+        assert set(fb.state.values()) == {"OPERATION ENABLED"}
+        np.testing.assert_allclose(fb.wheel_rate_rad_s, rate, atol=1e-3)
+        q = 2 * np.pi / (cfg.drives.encoder_counts_per_rev * cfg.drives.steer_gear_ratio)
+        np.testing.assert_allclose(fb.steering_rad, steer, atol=q)
+        np.testing.assert_allclose(fb.wheel_angle_rad, drives.wheel_angles_rad(), atol=q)
+        assert all(abs(t - time.monotonic()) < 1.0 for t in fb.rx_time.values())
+
+    run(body)
+
+
+def test_targets_are_used_from_the_next_sync_and_clipped_to_limits() -> None:
+    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+        lim = cfg.rover.limits
+        mc.set_targets(np.radians([80.0, 0, 0, 0]), np.array([50.0, 0, 0, 0]))
+        assert np.all(drives.wheel_rates_rad_s() == 0)  # nothing moves before the SYNC
+        fb = await cycles(mc, 1)
+        period = 1.0 / cfg.control.loops.sensor_hz
+        assert 0 < fb.wheel_rate_rad_s[0] <= cfg.drives.drive_profile_accel_rad_s2 * period + 1e-3
+        fb = await cycles(mc, 100)
+        assert fb.wheel_rate_rad_s[0] == pytest.approx(lim.wheel_rate_max_rad_s, abs=1e-3)
+        assert np.degrees(fb.steering_rad[0]) == pytest.approx(lim.steering_max_deg, abs=0.01)
+        with pytest.raises(ValueError, match="wheel_rate_rad_s"):
+            mc.set_targets(np.zeros(4), np.array([0.0, np.nan, 0, 0]))
+
+    run(body)
+
+
+def test_boot_timeout_names_the_missing_nodes() -> None:
+    def drop(drives: DriveArray) -> None:
+        drives.drop_node(3)
+        drives.drop_node(6)
+
+    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+        with pytest.raises(DriveError) as e:
+            await mc.start()
+        msg = str(e.value)
+        assert "\n" not in msg
+        assert "node 3 (drive rear-right)" in msg and "node 6 (steering rear-left)" in msg
+        assert "node 1 " not in msg and "0.3 s" in msg
+
+    run(body, ["drives.boot_timeout_s=0.3"], before_start=drop, start=False)
+
+
+def test_heartbeat_loss_freshness_reboot_and_recover() -> None:
+    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+        await cycles(mc, 2)
+        mc.drain_events()
+        drives.drop_node(2)
+        fb = await cycles(mc, 3, timeout=0.05)
+        assert not fb.fresh[2] and fb.fresh[1]  # stale node visible
+        await asyncio.sleep(cfg.drives.heartbeat_timeout_ms / 1000.0 + 0.1)
+        lost = [e for e in mc.drain_events() if e.kind == "heartbeat_lost"]
+        assert [e.node_id for e in lost] == [2] and "node 2" in lost[0].detail
+        t0 = time.monotonic()
+        fb = await cycles(mc, 1, timeout=1.0)  # node 2 no longer awaited
+        assert time.monotonic() - t0 < 0.5 and not fb.fresh[2] and fb.fresh[3]
+        drives.revive_node(2)
+        await asyncio.sleep(0.1)
+        kinds = [(e.kind, e.node_id) for e in mc.drain_events()]
+        assert ("boot_up", 2) in kinds
+        await mc.recover_node(2)
+        assert drives.state(2) is p.State.OPERATION_ENABLED
+        fb = await cycles(mc, 2)
+        assert all(fb.fresh.values())
+
+    run(body)
+
+
+def test_emcy_fault_event_and_fault_reset() -> None:
+    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+        mc.set_targets(np.zeros(4), np.full(4, 1.0))
+        await cycles(mc, 20)
+        mc.drain_events()
+        drives.emcy(4, 0x2310)
+        fb = await cycles(mc, 10)
+        assert fb.state[4] == "FAULT"
+        ev = mc.drain_events()
+        emcy = [e for e in ev if e.kind == "emcy"]
+        assert emcy and emcy[0].node_id == 4 and "continuous over-current" in emcy[0].detail
+        assert any(e.kind == "fault" and e.node_id == 4 for e in ev)
+        mc.set_targets(np.zeros(4), np.full(4, 1.0))
+        await cycles(mc, 3)
+        assert drives.state(4) is p.State.FAULT  # RPDOs do not clear a fault
+        await mc.reset_fault(4)
+        assert drives.state(4) is p.State.OPERATION_ENABLED
+        mc.set_targets(np.zeros(4), np.full(4, 1.0))
+        fb = await cycles(mc, 30)
+        assert fb.state[4] == "OPERATION ENABLED"
+        assert fb.wheel_rate_rad_s[3] == pytest.approx(1.0, abs=1e-3)
+
+    run(body)
+
+
+def test_safe_stop_quick_stops_then_disables() -> None:
+    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+        mc.set_targets(np.radians([5.0] * 4), np.full(4, 2.0))
+        await cycles(mc, 40)
+        assert np.all(drives.wheel_rates_rad_s() > 1.9)
+        await mc.safe_stop()  # the runtime's loop is not running: safe_stop keeps SYNC going
+        for nid in range(1, 9):
+            assert drives.state(nid) is p.State.SWITCH_ON_DISABLED
+        one_count_s = 2 * np.pi / (cfg.drives.encoder_counts_per_rev * cfg.drives.drive_gear_ratio)
+        np.testing.assert_allclose(drives.wheel_rates_rad_s(), 0.0, atol=one_count_s)
+        assert all(not e.kind == "emcy" for e in mc.drain_events())
+
+    run(body)
+
+
+def test_master_heartbeat_loss_makes_the_drives_quick_stop() -> None:
+    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+        mc.set_targets(np.zeros(4), np.full(4, 1.0))
+        await cycles(mc, 10)
+        # CiA 301: a consumer is armed by the first heartbeat it sees after configuration
+        await asyncio.sleep(2 * cfg.drives.master_heartbeat_ms / 1000.0)
+        mc.drain_events()
+        mc.suspend_heartbeat()
+        await asyncio.sleep(cfg.drives.heartbeat_timeout_ms / 1000.0 + 0.2)
+        fb = await cycles(mc, 20)
+        assert set(fb.state.values()) == {"QUICK STOP ACTIVE"}
+        np.testing.assert_allclose(fb.wheel_rate_rad_s, 0.0, atol=1e-3)
+        ev = mc.drain_events()
+        hb = {e.node_id for e in ev if e.kind == "emcy" and "heartbeat" in e.detail}
+        assert hb == set(range(1, 9))
+
+    run(body)
+
+
+def test_frame_loss_shows_in_freshness() -> None:
+    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+        drives.set_frame_loss(0.3, np.random.default_rng(4))
+        stale = 0
+        for _ in range(20):
+            fb = await cycles(mc, 1, timeout=0.02)
+            stale += sum(not f for f in fb.fresh.values())
+        drives.set_frame_loss(0.0, np.random.default_rng(4))
+        assert stale > 0
+        fb = await cycles(mc, 1)
+        assert all(fb.fresh.values())
+
+    run(body)
