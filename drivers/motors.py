@@ -42,6 +42,7 @@ from rover_hil.config import WHEEL_NAMES, Config
 log = logging.getLogger(__name__)
 
 DEFAULT_EDS = Path(__file__).resolve().parent.parent / "config" / "drives.eds"
+STALL_CREDIT_MIN_S = 0.05  # a heartbeat check later than this counts as our own stall
 WATCHDOG_PERIOD_S = 0.02  # heartbeat timeout check; detection latency <= this
 STATE_POLL_S = 0.005  # statusword polling during the CiA 402 walk
 CAN_ERR_BUSOFF = 0x040  # SocketCAN error class bit in an error frame's ID
@@ -157,6 +158,9 @@ class MotorController:
         self._hb_task: canopen.network.PeriodicMessageTask | None = None
         self._watchdog: asyncio.Task | None = None
         self._connected = False
+        self._extra_listeners: list[can.Listener] = []
+        self._hb_sync_sent = 0.0
+        self._last_check = 0.0
         self._hb_timeout_s = d.heartbeat_timeout_ms / 1000.0
         self._limits = cfg.rover.limits
 
@@ -177,8 +181,12 @@ class MotorController:
             raise DriveError(
                 f"boot: no boot-up or heartbeat within {d.boot_timeout_s:g} s from {names}"
             )
+        self._hb_msg = can.Message(
+            arbitration_id=p.HEARTBEAT_BASE + d.master_node_id, data=b"\x05", is_extended_id=False
+        )
+        self._hb_period_s = d.master_heartbeat_ms / 1000.0
         self._hb_task = self.network.send_periodic(
-            p.HEARTBEAT_BASE + d.master_node_id, bytes([0x05]), d.master_heartbeat_ms / 1000.0
+            self._hb_msg.arbitration_id, bytes(self._hb_msg.data), self._hb_period_s
         )
         await asyncio.gather(*(self._bring_up(n) for n in self.nodes.values()))
         self._watchdog = asyncio.get_running_loop().create_task(self._watch())
@@ -361,8 +369,14 @@ class MotorController:
                 n.got = 0
                 pending += n.active
             self._pending = pending
-        self._last_sync_time = time.monotonic()
+        self._last_sync_time = now = time.monotonic()
         self._send(self._sync_msg)
+        # The master's heartbeat also goes out from the SYNC path when due: the periodic
+        # thread alone was measured up to 350 ms late on a busy 2-core host, and the drives
+        # quick-stop after 300 ms without it.
+        if self._hb_task is not None and now - self._hb_sync_sent >= self._hb_period_s:
+            self._hb_sync_sent = now
+            self._send(self._hb_msg)
 
     async def wait_feedback(self, timeout_s: float) -> DriveFeedback:
         """Feedback once every enabled node answered the latest SYNC, or at the timeout."""
@@ -530,9 +544,17 @@ class MotorController:
         if not self._connected:
             return
         now = time.monotonic()
+        # If this process could not check for a while (host pause, GIL, a blocked loop),
+        # heartbeats that arrived in that time may not be processed yet, and an in-process
+        # simulator was paused too: the stall is credited, not blamed on the nodes. A node
+        # that is really gone is still found, one stall later.
+        stall = now - self._last_check - WATCHDOG_PERIOD_S if self._last_check else 0.0
+        self._last_check = now
         lost = []
         with self._lock:
             for n in self.nodes.values():
+                if stall > STALL_CREDIT_MIN_S and n.hb_last is not None:
+                    n.hb_last = min(now, n.hb_last + stall)
                 if n.hb_last is not None and not n.lost and now - n.hb_last > self._hb_timeout_s:
                     n.lost = True
                     n.active = False
@@ -652,12 +674,21 @@ class MotorController:
             return
         self.network.connect()  # the bus is given: this only makes the bus's one Notifier
         self.network.notifier.add_listener(_ErrorListener(self))
+        for listener in self._extra_listeners:
+            self.network.notifier.add_listener(listener)
         for n in self.nodes.values():
             self.network.subscribe(p.HEARTBEAT_BASE + n.id, self._on_heartbeat)
             self.network.subscribe(p.EMCY_BASE + n.id, self._on_emcy)
             for base in p.TPDO_BASE:
                 self.network.subscribe(base + n.id, self._on_tpdo)
         self._connected = True
+
+    def add_listener(self, listener: can.Listener) -> None:
+        """Tap every frame of the bus (e.g. the telemetry's can.log): python-can allows one
+        Notifier per bus, and canopen's Network owns it."""
+        self._extra_listeners.append(listener)
+        if self._connected:
+            self.network.notifier.add_listener(listener)
 
     def _node(self, node_id: int) -> _Node:
         try:

@@ -27,6 +27,7 @@ import threading
 import zlib
 from collections import OrderedDict
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -82,28 +83,60 @@ class SandTexture:
             )
         self._noise: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
         self._tiles: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
+        # Tiles are also made ahead of the view in a worker thread (prefetch): made on demand
+        # they stall the frame that first needs them (measured 100-220 ms for a column of
+        # tiles on a busy host), and in lockstep that stall holds up the whole simulator.
+        self._lock = threading.RLock()
+        self._pool: ThreadPoolExecutor | None = None
+        self._queued: set[tuple[int, int]] = set()
+
+    def prefetch(self, keys: list[tuple[int, int]]) -> None:
+        """Generate these tiles in the background if they are not cached yet."""
+        with self._lock:
+            todo = [k for k in keys if k not in self._tiles and k not in self._queued]
+            if not todo:
+                return
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(1, thread_name_prefix="sand-prefetch")
+            self._queued.update(todo)
+        for k in todo:
+            self._pool.submit(self._prefetch_one, k)
+
+    def _prefetch_one(self, key: tuple[int, int]) -> None:
+        try:
+            self.tile_image(*key)
+        finally:
+            with self._lock:
+                self._queued.discard(key)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
 
     def _noise_tile(self, ix: int, iy: int) -> np.ndarray:
         key = (ix, iy)
-        n = self._noise.get(key)
-        if n is None:
-            seq = np.random.SeedSequence([self.cfg.texture_seed, _zigzag(ix), _zigzag(iy)])
-            rng = np.random.default_rng(seq)
-            n = rng.standard_normal((self.tile, self.tile), dtype=np.float32)
+        with self._lock:
+            n = self._noise.get(key)
+            if n is not None:
+                self._noise.move_to_end(key)
+                return n
+        seq = np.random.SeedSequence([self.cfg.texture_seed, _zigzag(ix), _zigzag(iy)])
+        rng = np.random.default_rng(seq)
+        n = rng.standard_normal((self.tile, self.tile), dtype=np.float32)
+        with self._lock:
             self._noise[key] = n
             if len(self._noise) > _CACHE_TILES:
                 self._noise.popitem(last=False)
-        else:
-            self._noise.move_to_end(key)
         return n
 
     def tile_image(self, ix: int, iy: int) -> np.ndarray:
         """Texture tile (ix = column index, iy = row index), tile_px square, uint8."""
         key = (ix, iy)
-        t = self._tiles.get(key)
-        if t is not None:
-            self._tiles.move_to_end(key)
-            return t
+        with self._lock:
+            t = self._tiles.get(key)
+            if t is not None:
+                self._tiles.move_to_end(key)
+                return t
         T, P = self.tile, self.pad
         block = np.empty((3 * T, 3 * T), np.float32)
         for j in (-1, 0, 1):
@@ -117,9 +150,11 @@ class SandTexture:
             acc += w * cv2.sepFilter2D(noise, cv2.CV_32F, k, k, borderType=cv2.BORDER_REFLECT)
         core = acc[P : P + T, P : P + T] * self._scale + self.cfg.mean_dn
         t = np.clip(core + 0.5, 0, 255).astype(np.uint8)
-        self._tiles[key] = t
-        if len(self._tiles) > _CACHE_TILES:
-            self._tiles.popitem(last=False)
+        with self._lock:
+            # Generated twice (prefetch and demand at once) is harmless: same seed, same tile.
+            self._tiles[key] = t
+            if len(self._tiles) > _CACHE_TILES:
+                self._tiles.popitem(last=False)
         return t
 
     def region(self, col0: int, row0: int, width: int, height: int) -> np.ndarray:
@@ -168,6 +203,15 @@ class CameraRenderer:
         c1, r1 = (math.floor((hi_c + m) / T) + 1) * T, (math.floor((hi_r + m) / T) + 1) * T
         self._mosaic = self.texture.region(c0, r0, c1 - c0, r1 - r0)
         self._origin = (c0, r0)
+        # The ring of tiles around this mosaic is what the next rebuild will need.
+        ix0, iy0, ix1, iy1 = c0 // T - 1, r0 // T - 1, c1 // T, r1 // T
+        ring = [
+            (ix, iy)
+            for iy in range(iy0, iy1 + 1)
+            for ix in range(ix0, ix1 + 1)
+            if ix in (ix0, ix1) or iy in (iy0, iy1)
+        ]
+        self.texture.prefetch(ring)
 
     def render_clean(self, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
         """The noiseless, blur-free view at pose (x, y, yaw) in the slope frame."""

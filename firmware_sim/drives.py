@@ -46,6 +46,7 @@ ABORT_VALUE_RANGE = 0x06090030
 ABORT_STATE = 0x08000022  # data cannot be transferred because of the present device state
 
 NMT_OPERATIONAL, NMT_STOPPED, NMT_PREOP = 5, 4, 127
+STALL_CREDIT_MIN_S = 0.02  # a supervision wake-up later than this counts as our own stall
 SUPERVISION_PERIOD_S = 0.005  # master heartbeat check: detection latency <= this
 MAX_SUBSTEP_S = 0.005  # motor integration step (same bound as the plant's)
 _STRUCT_CODES = {8: "B", 16: "H", 32: "I"}
@@ -104,6 +105,7 @@ class _Drive:
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
         self.alive = True
+        self.hb_sync_sent = 0.0  # when the SYNC path last sent this drive's heartbeat
         self.state = p.State.NOT_READY_TO_SWITCH_ON
         self.cw = 0
         self.error_code = 0
@@ -551,10 +553,18 @@ class DriveArray:
             drv.on_heartbeat(producer)
 
     def _supervise(self) -> None:
+        prev = time.monotonic()
         while not self._stop.wait(SUPERVISION_PERIOD_S):
             now = time.monotonic()
+            # A real drive's watchdog never stalls; this thread does when the host pauses
+            # the process (12-200 ms seen here) or other threads hold the GIL. Time this
+            # check could not run is not the master's silence: credit it.
+            stall = now - prev - SUPERVISION_PERIOD_S
+            prev = now
             with self._lock:
                 for drv in self.drives:
+                    if stall > STALL_CREDIT_MIN_S and drv.hb_last is not None:
+                        drv.hb_last = min(now, drv.hb_last + stall)
                     last = drv.hb_last
                     if not drv.alive or last is None or now - last <= drv.hb_time_s:
                         continue
@@ -661,3 +671,22 @@ class DriveArray:
                     out.append((pdo.cob_id, pdo.struct.pack(*values)))
         for cob, payload in out:  # send outside the lock: the supervisor may need it
             self.network.send_message(cob, payload)
+        self._heartbeats_due()
+
+    def _heartbeats_due(self) -> None:
+        """Send every heartbeat that is due, from the SYNC path.
+
+        LocalNode's heartbeat timer is a Python thread; when the simulator shares a process
+        with a busy bridge (accelerated lockstep) that thread was measured waking up to
+        350 ms late, which a 300 ms consumer rightly calls a lost node. A real drive's
+        heartbeat comes from a hardware timer, so the emulation also sends any due heartbeat
+        here, on each SYNC. The timer thread still covers the time without SYNC; a consumer
+        only sees heartbeats a little more often than 0x1017 says."""
+        now = time.monotonic()
+        for drv in self.drives:
+            nmt = drv.node.nmt
+            period = nmt._heartbeat_time_ms / 1000.0
+            if not drv.alive or period <= 0 or now - drv.hb_sync_sent < period:
+                continue
+            drv.hb_sync_sent = now
+            self.network.send_message(p.HEARTBEAT_BASE + drv.id, bytes([nmt._state]))

@@ -133,3 +133,20 @@ def test_make_path_kinds_and_errors() -> None:
     ]:
         with pytest.raises(ValueError, match=needle):
             make_path(**kwargs)
+
+
+def test_point_at_lies_on_the_path_at_its_progress() -> None:
+    from rover_hil.control.paths import ArcPath, PolylinePath, StraightPath
+
+    for path in (
+        StraightPath(1.0, heading_rad=0.3),
+        ArcPath(0.8, 1.2, left=False),
+        PolylinePath([(0, 0), (0.5, 0), (0.5, 0.5), (1.0, 0.7)]),
+    ):
+        for s in np.linspace(0.0, path.length_m, 23)[1:-1]:
+            x, y = path.point_at(float(s))
+            pp = path.closest(x, y)
+            assert abs(pp.lateral_error_m) < 1e-9
+            assert pp.s_m == pytest.approx(s, abs=1e-9)
+        pts = path.sample(50)
+        assert pts.shape == (51, 2)

@@ -48,6 +48,14 @@ class Path(ABC):
     @abstractmethod
     def closest(self, x: float, y: float) -> PathPoint: ...
 
+    @abstractmethod
+    def point_at(self, s_m: float) -> tuple[float, float]:
+        """The path's point at progress s_m (clamped to [0, length_m])."""
+
+    def sample(self, n: int = 200) -> np.ndarray:
+        """(n + 1, 2) points evenly spaced along the path, e.g. to draw it."""
+        return np.array([self.point_at(self.length_m * i / n) for i in range(n + 1)])
+
     def describe(self) -> dict[str, object]:
         """A JSON-serialisable description for run summaries."""
         return {"kind": type(self).__name__, "length_m": self.length_m}
@@ -92,6 +100,13 @@ class StraightPath(Path):
 
     def closest(self, x: float, y: float) -> PathPoint:
         return _line_point(x, y, *self.start, self.heading_rad, 0.0, self.length_m)
+
+    def point_at(self, s_m: float) -> tuple[float, float]:
+        s = min(max(s_m, 0.0), self.length_m)
+        return (
+            self.start[0] + s * math.cos(self.heading_rad),
+            self.start[1] + s * math.sin(self.heading_rad),
+        )
 
     def describe(self) -> dict[str, object]:
         return {**super().describe(), "start": list(self.start), "heading_rad": self.heading_rad}
@@ -155,6 +170,9 @@ class ArcPath(Path):
             x_m=px,
             y_m=py,
         )
+
+    def point_at(self, s_m: float) -> tuple[float, float]:
+        return self._point(min(max(s_m, 0.0), self.length_m) / self.radius_m)
 
     def _point(self, alpha: float) -> tuple[float, float]:
         a = self._a0 + self._sign * alpha
@@ -226,6 +244,12 @@ class PolylinePath(Path):
             x_m=float(qx),
             y_m=float(qy),
         )
+
+    def point_at(self, s_m: float) -> tuple[float, float]:
+        s = min(max(s_m, 0.0), self.length_m)
+        i = int(np.clip(np.searchsorted(self._s0, s, side="right") - 1, 0, len(self._len) - 1))
+        q = self._a[i] + (s - self._s0[i]) * self._u[i]
+        return float(q[0]), float(q[1])
 
     def describe(self) -> dict[str, object]:
         return {**super().describe(), "points": self.points.tolist()}

@@ -160,7 +160,9 @@ def fit_soil(
     x0 = np.log([float(getattr(base, n)) for n in names])
 
     def soil_at(x):
-        return dataclasses.replace(base, **{n: float(v) for n, v in zip(names, np.exp(x), strict=True)})
+        return dataclasses.replace(
+            base, **{n: float(v) for n, v in zip(names, np.exp(x), strict=True)}
+        )
 
     def fun(x):
         return np.array([r.normalised for r in residuals_of(soil_at(x))])

@@ -1,0 +1,209 @@
+"""The simulated rover: eight drive firmwares, the plant on sand, the sensors and the
+faults, advanced in lockstep with the master's SYNC.
+
+On every SYNC frame the drives call `on_sync`, which advances motors and plant by one SYNC
+period, writes the serial sensors' samples, renders the camera frames that fell in the
+period and applies the fault schedule; only then do the drives sample and send their
+TPDOs. So the same simulator runs in real time (the master sends SYNC on the wall clock) or
+as fast as the master can go (the master's clock is simulated), with no second code path.
+
+Ground truth is kept here (`truth()`) for evaluation and never enters a sensor path.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from firmware_sim.camera import CameraSim
+from firmware_sim.drives import DriveArray
+from firmware_sim.plant import RoverPlant
+from firmware_sim.serial_sensors import GyroEmulator, InclinometerEmulator, SerialLink
+from rover_hil.config import Config
+from rover_hil.faults import FaultSpec
+from rover_hil.lut_cache import load_or_build_table
+from rover_hil.physics.kinematics import roll_pitch_on_slope
+
+log = logging.getLogger(__name__)
+
+EDS_PATH = Path(__file__).resolve().parent.parent / "config" / "drives.eds"
+
+
+@dataclass
+class _FaultState:
+    spec: FaultSpec
+    started: bool = False
+    ended: bool = False
+
+
+class SimRig:
+    """Everything on the far side of the wires, for one run."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        bus: can.BusABC,
+        *,
+        slope_rad: float,
+        seed: int = 0,
+        faults: list[FaultSpec] = (),  # type: ignore[assignment]
+        serial_mode: str = "inprocess",  # "inprocess" | "pty"
+        pace_serial: bool = False,
+        camera_sinks: list[Any] = (),  # type: ignore[assignment]  # callables (image, t_s, seq)
+    ) -> None:
+        self.cfg = cfg
+        self.slope_rad = slope_rad
+        self.period_s = 1.0 / cfg.control.loops.sensor_hz
+        self.rng = np.random.default_rng(seed)
+        table = load_or_build_table(
+            cfg.sim_soil, cfg.rover.wheel, cfg.rover.environment.gravity_m_s2
+        )
+        self.plant = RoverPlant(
+            cfg.rover, slope_rad, table.evaluate, step_s=cfg.sim.plant.step_s, params=cfg.sim.plant
+        )
+        self.drives = DriveArray(bus, cfg, EDS_PATH)
+        self.drives.on_sync = self._on_sync
+        self.gyro = GyroEmulator(cfg, np.random.default_rng(self.rng.integers(1 << 63)))
+        self.inclinometer = InclinometerEmulator(
+            cfg, np.random.default_rng(self.rng.integers(1 << 63))
+        )
+        self.gyro_link = SerialLink(
+            mode=serial_mode, baud=cfg.sensors.gyro.baud, pace=pace_serial, name="gyro"
+        )
+        self.incl_link = SerialLink(
+            mode=serial_mode,
+            baud=cfg.sensors.inclinometer.baud,
+            pace=pace_serial,
+            name="inclinometer",
+        )
+        # Frames are rendered only when someone looks: a run without VO skips the cost.
+        sinks = list(camera_sinks)
+        self.camera = CameraSim(cfg.sensors.camera, cfg.sim.camera, sinks) if sinks else None
+        self.faults = [_FaultState(f) for f in faults]
+        self.t_s = 0.0
+        self.sync_count = 0
+        self._lock = threading.Lock()
+        self._truth: dict = {}
+        self._update_truth()
+
+    # ------------------------------------------------------------------ lifecycle
+    @property
+    def gyro_port(self) -> Any:
+        return self.gyro_link.bridge_end
+
+    @property
+    def inclinometer_port(self) -> Any:
+        return self.incl_link.bridge_end
+
+    def start(self) -> None:
+        self.drives.start()
+
+    def stop(self) -> None:
+        self.drives.stop()
+        self.gyro_link.close()
+        self.incl_link.close()
+
+    # ------------------------------------------------------------------ lockstep
+    def _on_sync(self) -> None:
+        """One SYNC period of simulated time (runs in the CAN receive thread)."""
+        dt = self.period_s
+        t_end = self.t_s + dt
+        self._apply_faults(t_end)
+        # Motors and plant in substeps so that the soil torque feeds the motor model.
+        n = max(1, math.ceil(dt / self.cfg.sim.plant.step_s - 1e-9))
+        h = dt / n
+        for _ in range(n):
+            self.drives.step(h)
+            self.plant.step(h, self.drives.steering_rad(), self.drives.wheel_rates_rad_s())
+            self.drives.set_load_torque(self.plant.wheel_load_torques())
+        self.t_s = t_end
+        self.sync_count += 1
+        st = self.plant.state
+        roll, pitch = roll_pitch_on_slope(self.slope_rad, st.yaw_rad)
+        self.gyro_link.write(self.gyro.frame(t_end, st.yaw_rate_rad_s))
+        self.incl_link.write(self.inclinometer.frame(t_end, roll, pitch))
+        if self.camera is not None:
+            vx, vy = self.plant.body_velocity_world()
+            self.camera.step(t_end, st.x_m, st.y_m, st.yaw_rad, vx, vy, st.yaw_rate_rad_s)
+        self._update_truth()
+
+    def _update_truth(self) -> None:
+        st = self.plant.state
+        s, b = self.plant.wheel_slips()
+        with self._lock:
+            self._truth = {
+                "t_s": self.t_s,
+                "x_m": st.x_m,
+                "y_m": st.y_m,
+                "yaw_rad": st.yaw_rad,
+                "vbx_m_s": st.vbx_m_s,
+                "vby_m_s": st.vby_m_s,
+                "yaw_rate_rad_s": st.yaw_rate_rad_s,
+                "slip_ratio": [float(x) for x in s],
+                "slip_angle_rad": [float(x) for x in b],
+            }
+
+    def truth(self) -> dict:
+        with self._lock:
+            return dict(self._truth)
+
+    # ------------------------------------------------------------------ faults
+    def _apply_faults(self, t: float) -> None:
+        for fs in self.faults:
+            f = fs.spec
+            if not fs.started and t >= f.start_s:
+                fs.started = True
+                log.info("fault %s starts at %.2f s", f.text, t)
+                self._fault(f, True)
+            if fs.started and not fs.ended and f.duration_s is not None:
+                if t >= f.start_s + f.duration_s:
+                    fs.ended = True
+                    self._fault(f, False)
+
+    def _fault(self, f: FaultSpec, on: bool) -> None:
+        k = f.kind
+        if k == "drop-node":
+            if on:
+                self.drives.drop_node(int(f.target))
+            else:
+                self.drives.revive_node(int(f.target))
+        elif k == "reboot-node":
+            if on:
+                self.drives.drop_node(int(f.target))
+                # Boots again after the drop's duration, or half a second by default.
+                delay = f.duration_s if f.duration_s is not None else 0.5
+                self.faults.append(
+                    _FaultState(FaultSpec("revive-node", f.target, self.t_s + delay, None, f.text))
+                )
+        elif k == "revive-node":
+            if on:
+                self.drives.revive_node(int(f.target))
+        elif k == "emcy":
+            if on:
+                self.drives.emcy(int(f.target), 0x2310)
+        elif k == "frame-loss":
+            self.drives.set_frame_loss(float(f.target) / 100.0 if on else 0.0, self.rng)
+        elif k == "stuck-wheel":
+            self.plant.set_wheel_stuck(int(f.target) - 1, on)
+        elif k == "gyro-dropout":
+            self.gyro_link.set_dropout(on)
+        elif k == "inclinometer-dropout":
+            self.incl_link.set_dropout(on)
+        elif k == "serial-garbage":
+            link = self.gyro_link if f.target == "gyro" else self.incl_link
+            link.set_garbage(16 if on else 0, self.rng)
+        elif k == "low-texture":
+            if self.camera is not None:
+                self.camera.set_low_texture(on)
+
+
+def create_in_process(cfg: Config, bus: can.BusABC, **kw: Any) -> SimRig:
+    """The `rover_hil.simulators:builtin` entry point: a SimRig with in-process serial lines."""
+    return SimRig(cfg, bus, serial_mode="inprocess", **kw)

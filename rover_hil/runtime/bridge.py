@@ -1,0 +1,441 @@
+"""The bridge: wires the drivers to the pure core in a strict read -> update -> write cycle.
+
+Sensor loop (50 Hz): SYNC -> drive feedback -> gyro, inclinometers, VO -> estimator ->
+supervisor. Control loop (5 Hz): path errors -> controller -> targets to the drives.
+Data flows one way; telemetry taps each stage; the supervisor's stop ends the run with a
+safe stop of every drive.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from rover_hil.config import Config
+from rover_hil.control.controllers import Controller, WheelCommand
+from rover_hil.control.paths import Path as RefPath
+from rover_hil.estimation.estimator import Estimate, Estimator, SensorFrame, VOIncrement
+from rover_hil.estimation.visual_odometry import VOEstimate, estimate_motion
+from rover_hil.runtime.loops import LockstepScheduler, Loop, RealtimeScheduler, StopRun
+from rover_hil.runtime.supervisor import Stop, Supervisor
+
+log = logging.getLogger(__name__)
+
+
+class Recorder(Protocol):
+    def log(self, topic: str, t_s: float, payload: dict) -> None: ...
+    def log_pose(self, topic: str, t_s: float, x: float, y: float, yaw: float) -> None: ...
+    def log_image(self, topic: str, t_s: float, image: np.ndarray) -> None: ...
+
+    @property
+    def error(self) -> str | None: ...
+
+
+@dataclass
+class BridgeIO:
+    """The drivers the runtime talks to; it never knows what is on the far end."""
+
+    motors: Any  # drivers.motors.MotorController
+    gyro: Any  # drivers.serial_sensors.SerialSensor
+    inclinometer: Any
+    camera: Any | None  # drivers.camera.CameraSource
+
+
+@dataclass
+class RunResult:
+    exit_reason: str
+    stop: Stop | None
+    duration_s: float
+    estimates: list[tuple[float, Estimate]] = field(default_factory=list)
+    errors: list[tuple[float, float, float]] = field(default_factory=list)  # t, le, theta_e
+    truth_errors: list[tuple[float, float, float]] = field(default_factory=list)
+    final_truth: dict | None = None
+    loops: dict = field(default_factory=dict)
+    events: list[dict] = field(default_factory=list)
+    vo_stats: dict = field(default_factory=dict)
+
+
+class VOWorker:
+    """Runs visual odometry off the loops (in a worker thread: OpenCV releases the GIL),
+    frame by frame, and hands the increments to the sensor loop."""
+
+    def __init__(self, camera: Any, mm_per_px: float) -> None:
+        self.camera = camera
+        self.mm_per_px = mm_per_px
+        self.results: list[tuple[float, float, VOEstimate]] = []  # (frame time, span, estimate)
+        self.processed_seq = -1
+        self.exec_ms: list[float] = []
+        self.rejected = 0
+        self._prev = None
+        self._task: asyncio.Task | None = None
+        self._progress = asyncio.Event()
+
+    def start(self) -> None:
+        self._task = asyncio.create_task(self._run())
+
+    async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            frame = await self.camera.wait_newer(self.processed_seq, 0.5)
+            if frame is None:
+                continue
+            if self._prev is not None:
+                w0 = time.perf_counter()
+                est = await loop.run_in_executor(
+                    None, estimate_motion, self._prev.image, frame.image, self.mm_per_px
+                )
+                self.exec_ms.append((time.perf_counter() - w0) * 1e3)
+                if not est.ok:
+                    self.rejected += 1
+                span = frame.timestamp_s - self._prev.timestamp_s
+                self.results.append((frame.timestamp_s, span, est))
+            self._prev = frame
+            self.processed_seq = frame.seq
+            self._progress.set()
+
+    async def caught_up(self, timeout_s: float) -> None:
+        """Lockstep only: wait until every frame the camera has delivered is processed."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            latest = self.camera.latest()
+            if latest is None or latest.seq <= self.processed_seq:
+                return
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            self._progress.clear()
+            try:
+                await asyncio.wait_for(self._progress.wait(), remaining)
+            except TimeoutError:
+                return
+
+    def take(self) -> list[tuple[float, float, VOEstimate]]:
+        out, self.results = self.results, []
+        return out
+
+    async def stop(self) -> None:
+        if self._task:
+            self._task.cancel()
+            await asyncio.gather(self._task, return_exceptions=True)
+
+
+def _compose_vo(items: list[tuple[float, float, VOEstimate]]) -> VOIncrement | None:
+    """The accepted VO increments of one sensor cycle composed into one (in the first
+    frame's body frame); None when there is none."""
+    good = [(span, e) for _, span, e in items if e.ok]
+    if not good:
+        return None
+    dx = dy = yaw = span_s = 0.0
+    conf = 1.0
+    for span, e in good:
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx += c * e.dx_m - s * e.dy_m
+        dy += s * e.dx_m + c * e.dy_m
+        yaw += e.dyaw_rad
+        span_s += span
+        conf = min(conf, e.confidence)
+    return VOIncrement(dx, dy, yaw, conf, True, span_s=span_s)
+
+
+class Bridge:
+    def __init__(
+        self,
+        cfg: Config,
+        path: RefPath,
+        controller: Controller,
+        io: BridgeIO,
+        recorder: Recorder | None,
+        *,
+        lockstep: bool,
+        duration_s: float | None,
+        truth: Callable[[], dict] | None = None,
+        mode: str = "",
+        progress: Callable[[dict], None] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.path = path
+        self.controller = controller
+        self.io = io
+        self.rec = recorder
+        self.lockstep = lockstep
+        self.duration_s = duration_s
+        self.truth = truth
+        self.mode = mode
+        self.progress = progress
+        loops = cfg.control.loops
+        self.sensor_period = 1.0 / loops.sensor_hz
+        self.control_period = 1.0 / loops.control_hz
+        self.estimator = Estimator(cfg.rover, params=cfg.control.estimator)
+        self.supervisor = Supervisor(
+            cfg.control.safety, self.sensor_period, 1.0 / cfg.sensors.camera.fps
+        )
+        self.vo = VOWorker(io.camera, cfg.sensors.camera.mm_per_px) if io.camera else None
+        self.est: Estimate | None = None
+        self.result = RunResult("running", None, 0.0)
+        self._gyro_count = 0
+        self._incl_count = 0
+        self._last_cmd: WheelCommand | None = None
+        self._sensor_loop: Loop | None = None
+        self._control_loop: Loop | None = None
+        self._t = 0.0
+
+    # ----------------------------------------------------------------- the two loops
+    async def _sensor_step(self, k: int, t: float) -> None:
+        self._t = t
+        sup = self.supervisor
+        motors = self.io.motors
+        timeout = self.cfg.control.safety.feedback_timeout_s
+        motors.sync()
+        fb = await motors.wait_feedback(timeout)
+        gyro_s, incl_s = await self._serial_samples(timeout)
+        vo_items: list = []
+        if self.vo is not None:
+            if self.lockstep:
+                await self.vo.caught_up(timeout)
+            vo_items = self.vo.take()
+        for kind, node, detail in self._drain_drive_events():
+            sup.drive_event(t, kind, node, detail)
+        sup.sensors(t, gyro_s is not None, incl_s is not None, any(e.ok for _, _, e in vo_items))
+        frame = SensorFrame(
+            dt_s=self.sensor_period,
+            steering_rad=np.asarray(fb.steering_rad, dtype=float),
+            wheel_rate_rad_s=np.asarray(fb.wheel_rate_rad_s, dtype=float),
+            gyro_yaw_rate_rad_s=None if gyro_s is None else gyro_s.yaw_rate_rad_s,
+            roll_rad=None if incl_s is None else incl_s.roll_rad,
+            pitch_rad=None if incl_s is None else incl_s.pitch_rad,
+            vo=_compose_vo(vo_items),
+        )
+        est = self.estimator.update(frame)
+        self.est = est
+        pp = self.path.closest(est.x_m, est.y_m)
+        theta_e = _wrap(est.yaw_rad - pp.tangent_rad)
+        self.result.errors.append((t, pp.lateral_error_m, theta_e))
+        self.result.estimates.append((t, est))
+        sup.estimate(t, pp.lateral_error_m, list(est.wheel_slip_ratio))
+        if self.rec is not None:
+            sup.recorder_error(self.rec.error)
+            self._record_sensor(t, fb, est, pp, theta_e, gyro_s, incl_s, vo_items)
+        if self.truth is not None:
+            self._record_truth(t)
+        if self._control_loop is not None:
+            sup.control_overruns(self._control_loop.stats.consecutive_overruns)
+        if sup.stop is not None:
+            raise StopRun
+        if self.duration_s is not None and t >= self.duration_s:
+            self.result.exit_reason = "duration"
+            raise StopRun
+        if pp.at_end:
+            self.result.exit_reason = "path_end"
+            raise StopRun
+
+    async def _control_step(self, k: int, t: float) -> None:
+        if self.est is None:
+            return
+        cmd = self.controller.update(self.est, self.path, self.control_period)
+        clamps = cmd.info.get("clamped", [])
+        if clamps:
+            self.supervisor.clamped(len(clamps))
+        self.io.motors.set_targets(cmd.steering_rad, cmd.wheel_rate_rad_s)
+        self._last_cmd = cmd
+        if self.rec is not None:
+            self.rec.log(
+                "/wheels/targets",
+                t,
+                {
+                    "steering_rad": _list(cmd.steering_rad),
+                    "wheel_rate_rad_s": _list(cmd.wheel_rate_rad_s),
+                },
+            )
+            self.rec.log("/controller", t, {"mode": self.mode, **_jsonable(cmd.info)})
+        if self.progress is not None and self.result.errors:
+            _, le, th = self.result.errors[-1]
+            self.progress(
+                {
+                    "t_s": t,
+                    "s_m": self.path.closest(self.est.x_m, self.est.y_m).s_m,
+                    "le_m": le,
+                    "theta_e_deg": math.degrees(th),
+                    "slip": _list(self.est.wheel_slip_ratio),
+                }
+            )
+
+    async def _serial_samples(self, timeout: float) -> tuple[Any, Any]:
+        """The newest gyro and inclinometer samples of this cycle, None if nothing new.
+        In lockstep the simulator writes them before it answers the SYNC, so a short wait
+        catches them deterministically."""
+        out = []
+        for sensor, attr in ((self.io.gyro, "_gyro_count"), (self.io.inclinometer, "_incl_count")):
+            seen = getattr(self, attr)
+            if self.lockstep:
+                sample = await sensor.wait_newer(seen, min(timeout, 0.05))
+            else:
+                sample = sensor.latest() if sensor.count > seen else None
+            setattr(self, attr, sensor.count)
+            out.append(sample)
+        return out[0], out[1]
+
+    def _drain_drive_events(self) -> list[tuple[str, int | None, str]]:
+        events = []
+        for ev in self.io.motors.drain_events():
+            events.append((ev.kind, ev.node_id, ev.detail))
+            if self.rec is not None:
+                self.rec.log(
+                    "/supervisor/events",
+                    self._t,
+                    {"kind": ev.kind, "node_id": ev.node_id, "detail": ev.detail},
+                )
+        return events
+
+    # ----------------------------------------------------------------- telemetry taps
+    def _record_sensor(self, t, fb, est, pp, theta_e, gyro_s, incl_s, vo_items) -> None:
+        rec = self.rec
+        rec.log_pose("/rover/pose", t, est.x_m, est.y_m, est.yaw_rad)
+        rec.log(
+            "/wheels/feedback",
+            t,
+            {
+                "steering_rad": _list(fb.steering_rad),
+                "wheel_rate_rad_s": _list(fb.wheel_rate_rad_s),
+                "torque_nm": _list(fb.torque_nm),
+                "statusword": {str(k): v for k, v in fb.statusword.items()},
+            },
+        )
+        rec.log(
+            "/slips",
+            t,
+            {
+                "slip_ratio": _list(est.wheel_slip_ratio),
+                "slip_angle_rad": _list(est.wheel_slip_angle),
+                "beta0_rad": float(est.beta0_rad),
+            },
+        )
+        rec.log(
+            "/path/errors",
+            t,
+            {"lateral_error_m": pp.lateral_error_m, "heading_error_rad": theta_e, "s_m": pp.s_m},
+        )
+        rec.log(
+            "/rover/attitude",
+            t,
+            {
+                "roll_deg": math.degrees(est.roll_rad),
+                "pitch_deg": math.degrees(est.pitch_rad),
+                "yaw_deg": math.degrees(est.yaw_rad),
+                "slope_deg": math.degrees(est.slope_rad),
+            },
+        )
+        if gyro_s is not None:
+            rec.log("/sensors/gyro", t, {"yaw_rate_rad_s": gyro_s.yaw_rate_rad_s})
+        if incl_s is not None:
+            rec.log(
+                "/sensors/inclinometer",
+                t,
+                {"roll_rad": incl_s.roll_rad, "pitch_rad": incl_s.pitch_rad},
+            )
+        for ts, _span, e in vo_items:
+            rec.log(
+                "/vo",
+                t,
+                {
+                    "frame_time_s": ts,
+                    "dx_m": e.dx_m,
+                    "dy_m": e.dy_m,
+                    "dyaw_rad": e.dyaw_rad,
+                    "confidence": e.confidence,
+                    "ok": bool(e.ok),
+                    "reason": e.reason,
+                },
+            )
+
+    def _record_truth(self, t: float) -> None:
+        truth = self.truth()
+        pp = self.path.closest(truth["x_m"], truth["y_m"])
+        th = _wrap(truth["yaw_rad"] - pp.tangent_rad)
+        self.result.truth_errors.append((t, pp.lateral_error_m, th))
+        self.result.final_truth = truth
+        if self.rec is not None:
+            self.rec.log_pose(
+                "/rover/ground_truth", t, truth["x_m"], truth["y_m"], truth["yaw_rad"]
+            )
+            self.rec.log(
+                "/truth/slips",
+                t,
+                {
+                    "slip_ratio": _list(truth.get("slip_ratio", [])),
+                    "slip_angle_rad": _list(truth.get("slip_angle_rad", [])),
+                    "lateral_error_m": pp.lateral_error_m,
+                    "heading_error_rad": th,
+                },
+            )
+
+    # ----------------------------------------------------------------- the run
+    async def run(self) -> RunResult:
+        self._sensor_loop = Loop("sensor", self.sensor_period, self._sensor_step)
+        self._control_loop = Loop("control", self.control_period, self._control_step)
+        loops = [self._sensor_loop, self._control_loop]
+        sched = LockstepScheduler(loops) if self.lockstep else RealtimeScheduler(loops)
+        if self.vo is not None:
+            self.vo.start()
+        try:
+            await sched.run()
+        finally:
+            if self.vo is not None:
+                await self.vo.stop()
+            try:
+                await self.io.motors.safe_stop()
+            except Exception as e:  # a stop must not mask why the run ended
+                log.error("safe stop failed: %s", e)
+                self.supervisor.events.append(
+                    {"t_s": self._t, "kind": "safe_stop_failed", "node_id": None, "detail": str(e)}
+                )
+        stop = self.supervisor.stop
+        if stop is not None:
+            self.result.exit_reason = stop.reason
+            self.result.stop = stop
+        self.result.duration_s = self._t
+        self.result.loops = {
+            "sensor": self._sensor_loop.stats.summary(),
+            "control": self._control_loop.stats.summary(),
+        }
+        self.result.events = self.supervisor.events
+        if self.vo is not None:
+            ex = np.asarray(self.vo.exec_ms) if self.vo.exec_ms else np.zeros(1)
+            self.result.vo_stats = {
+                "frames": len(self.vo.exec_ms),
+                "rejected": self.vo.rejected,
+                "exec_ms_p50": round(float(np.percentile(ex, 50)), 3),
+                "exec_ms_p99": round(float(np.percentile(ex, 99)), 3),
+            }
+        if self.rec is not None:
+            for name, lp in (("sensor", self._sensor_loop), ("control", self._control_loop)):
+                self.rec.log("/loops/timing", self._t, {"loop": name, **lp.stats.summary()})
+        return self.result
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _list(a: Any) -> list[float]:
+    return [float(x) for x in np.asarray(a, dtype=float).ravel()]
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
