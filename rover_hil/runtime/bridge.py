@@ -66,8 +66,11 @@ class VOWorker:
     """Runs visual odometry off the loops (in a worker thread: OpenCV releases the GIL),
     frame by frame, and hands the increments to the sensor loop."""
 
-    def __init__(self, camera: Any, mm_per_px: float) -> None:
+    def __init__(
+        self, camera: Any, mm_per_px: float, on_frame: Callable[[Any], None] | None = None
+    ) -> None:
         self.camera = camera
+        self.on_frame = on_frame
         self.mm_per_px = mm_per_px
         self.results: list[tuple[float, float, VOEstimate]] = []  # (frame time, span, estimate)
         self.processed_seq = -1
@@ -86,6 +89,8 @@ class VOWorker:
             frame = await self.camera.wait_newer(self.processed_seq, 0.5)
             if frame is None:
                 continue
+            if self.on_frame is not None:
+                self.on_frame(frame)
             if self._prev is not None:
                 w0 = time.perf_counter()
                 est = await loop.run_in_executor(
@@ -176,7 +181,14 @@ class Bridge:
         self.supervisor = Supervisor(
             cfg.control.safety, self.sensor_period, 1.0 / cfg.sensors.camera.fps
         )
-        self.vo = VOWorker(io.camera, cfg.sensors.camera.mm_per_px) if io.camera else None
+        on_frame = None
+        if recorder is not None:
+            rec = recorder
+
+            def on_frame(frame: Any) -> None:  # the recorder keeps 1 in camera_every_n
+                rec.log_image("/camera/image", frame.timestamp_s, frame.image)
+
+        self.vo = VOWorker(io.camera, cfg.sensors.camera.mm_per_px, on_frame) if io.camera else None
         self.est: Estimate | None = None
         self.result = RunResult("running", None, 0.0)
         self._gyro_count = 0
@@ -214,6 +226,9 @@ class Bridge:
         )
         est = self.estimator.update(frame)
         self.est = est
+        if self.rec is not None:
+            # The estimator's exact input, so that `rover-hil replay` can run it again.
+            self.rec.log("/estimator/input", t, _frame_dict(frame))
         pp = self.path.closest(est.x_m, est.y_m)
         theta_e = _wrap(est.yaw_rad - pp.tangent_rad)
         self.result.errors.append((t, pp.lateral_error_m, theta_e))
@@ -297,6 +312,7 @@ class Bridge:
     def _record_sensor(self, t, fb, est, pp, theta_e, gyro_s, incl_s, vo_items) -> None:
         rec = self.rec
         rec.log_pose("/rover/pose", t, est.x_m, est.y_m, est.yaw_rad)
+        rec.log_transform("/tf", t, est.x_m, est.y_m, est.yaw_rad)
         rec.log(
             "/wheels/feedback",
             t,
@@ -417,6 +433,28 @@ class Bridge:
             for name, lp in (("sensor", self._sensor_loop), ("control", self._control_loop)):
                 self.rec.log("/loops/timing", self._t, {"loop": name, **lp.stats.summary()})
         return self.result
+
+
+def _frame_dict(frame: SensorFrame) -> dict:
+    vo = frame.vo
+    return {
+        "dt_s": frame.dt_s,
+        "steering_rad": _list(frame.steering_rad),
+        "wheel_rate_rad_s": _list(frame.wheel_rate_rad_s),
+        "gyro_yaw_rate_rad_s": frame.gyro_yaw_rate_rad_s,
+        "roll_rad": frame.roll_rad,
+        "pitch_rad": frame.pitch_rad,
+        "vo": None
+        if vo is None
+        else {
+            "dx_m": vo.dx_m,
+            "dy_m": vo.dy_m,
+            "dyaw_rad": vo.dyaw_rad,
+            "confidence": vo.confidence,
+            "ok": vo.ok,
+            "span_s": vo.span_s,
+        },
+    }
 
 
 def _wrap(a: float) -> float:

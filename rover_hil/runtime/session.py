@@ -106,7 +106,10 @@ class DriveSession:
                 cfg.bus, channel=f"{cfg.bus.channel}-{os.getpid()}-{id(self)}"
             )
             cfg = dataclasses.replace(cfg, bus=bus_cfg)
-        rec = (self.recorder_factory or RunRecorder)(self.run_dir)
+        if self.recorder_factory is not None:
+            rec = self.recorder_factory(self.run_dir)
+        else:
+            rec = RunRecorder.from_config(self.run_dir, cfg.control.telemetry)
         rec.write_config(cfg.to_dict())
         try:
             # Own frames too, so that can.log holds every frame of the run (SYNC, RPDOs, SDO).
