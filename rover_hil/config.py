@@ -8,10 +8,12 @@ the offending value. The CLI turns ConfigError into exit code 2.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import types
 import typing
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -258,6 +260,30 @@ class BusConfig:
 
 
 @dataclass(frozen=True)
+class BenchConfig:
+    """`rover-hil bench` test signals and pass limits (config/drives.yaml bench:, docs/bench.md)."""
+
+    enable_max_s: float = num(gt=0)  # enable operation shows in 0x6041 within this
+    disable_max_s: float = num(gt=0)  # quick stop to rest, then disable voltage, within this
+    standstill_rad_s: float = num(gt=0)  # at rest below this speed (wheel or steering)
+    drive_step_rad_s: float = num(gt=0)  # velocity step 0 -> this, wheel side
+    drive_step_hold_s: float = num(gt=0)
+    drive_ramp_rad_s2: float = num(gt=0)  # then a ramp +step -> -step at this rate
+    drive_ramp_hold_s: float = num(gt=0)  # hold at -step after the ramp
+    steady_window_s: float = num(gt=0)  # steady-state error: mean over the end of a hold
+    rise_time_max_s: float = num(gt=0)  # velocity step, 10 % -> 90 %
+    steady_state_error_max_rad_s: float = num(gt=0)
+    ramp_error_max_rad_s: float = num(gt=0)  # |target - actual| in the ramp's second half
+    steer_step_deg: float = num(gt=0)  # position steps 0 -> +step -> -step -> 0
+    steer_step_hold_s: float = num(gt=0)
+    settle_band_deg: float = num(gt=0)
+    settle_time_max_s: float = num(gt=0)
+    overshoot_max_pct: float = num(ge=0)  # of the step size
+    heartbeat_test_rate_rad_s: float = num(gt=0)  # drive motors run at this when it stops
+    heartbeat_stop_margin_s: float = num(ge=0)  # beyond heartbeat timeout + quick-stop ramp
+
+
+@dataclass(frozen=True)
 class DrivesConfig:
     drive_node_ids: tuple[int, int, int, int]
     steer_node_ids: tuple[int, int, int, int]
@@ -276,6 +302,7 @@ class DrivesConfig:
     drive_profile_accel_rad_s2: float = num(gt=0)
     quick_stop_decel_rad_s2: float = num(gt=0)
     state_timeout_s: float = num(gt=0)
+    bench: BenchConfig | None = None  # rover-hil bench; required by that command only
 
 
 @dataclass(frozen=True)
@@ -574,6 +601,16 @@ def _apply(raw: dict[str, Any], parts: list[str], value: Any, text: str) -> None
     node[parts[-1]] = value
 
 
+def _parse_overrides(overrides: Sequence[str]) -> list[tuple[str, list[str], Any]]:
+    parsed = [(t, *parse_override(t)) for t in overrides]
+    for text, parts, _ in parsed:
+        if parts[0] not in SECTIONS:
+            raise ConfigError(
+                f"--set {text}: unknown section {parts[0]!r} (one of {', '.join(SECTIONS)})"
+            )
+    return parsed
+
+
 def _resolve_named(kind: str, name_or_path: str, config_dir: Path) -> Path:
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml") or "/" in name_or_path:
@@ -602,12 +639,7 @@ def load(
     cdir = Path(config_dir) if config_dir is not None else DEFAULT_CONFIG_DIR
     if not cdir.is_dir():
         raise ConfigError(f"{_display(cdir)}: config folder not found")
-    parsed = [(t, *parse_override(t)) for t in overrides]
-    for text, parts, _ in parsed:
-        if parts[0] not in SECTIONS:
-            raise ConfigError(
-                f"--set {text}: unknown section {parts[0]!r} (one of {', '.join(SECTIONS)})"
-            )
+    parsed = _parse_overrides(overrides)
 
     raws: dict[str, Any] = {}
     shown: dict[str, str] = {}
@@ -648,6 +680,33 @@ def load(
 
     _cross_check(built, shown)
     return Config(config_dir=cdir, **built)
+
+
+def from_dict(data: Any, source: str, overrides: Sequence[str] = ()) -> Config:
+    """A Config from `Config.to_dict()` output (a run directory's config.yaml, named `source`
+    in errors), validated exactly as load() validates the config folder; `overrides` as there
+    (applied to the recorded sections, soils included)."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: must be a mapping (got {_fmt(data)})")
+    for key in data:
+        if key not in (*SECTIONS, "config_dir"):
+            raise ConfigError(f"{source}: {key}: unknown section")
+    raws = {}
+    for section in SECTIONS:
+        if section not in data:
+            raise ConfigError(f"{source}: {section}: missing section")
+        raws[section] = copy.deepcopy(data[section])
+    for text, parts, value in _parse_overrides(overrides):
+        if isinstance(raws[parts[0]], dict):
+            _apply(raws[parts[0]], parts[1:], value, text)
+    classes = {**{k: cls for k, (_f, cls) in FILES.items()}, "bus": BusConfig}
+    built = {
+        section: build(classes.get(section, SoilConfig), raws[section], source, section)
+        for section in SECTIONS
+    }
+    _cross_check(built, {section: source for section in SECTIONS})
+    cdir = data.get("config_dir")
+    return Config(config_dir=Path(cdir) if isinstance(cdir, str) else DEFAULT_CONFIG_DIR, **built)
 
 
 def _cross_check(built: dict[str, Any], shown: dict[str, str]) -> None:

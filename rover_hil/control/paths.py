@@ -179,7 +179,13 @@ class ArcPath(Path):
         return self._cx + self.radius_m * math.cos(a), self._cy + self.radius_m * math.sin(a)
 
     def describe(self) -> dict[str, object]:
-        return {**super().describe(), "radius_m": self.radius_m, "left": self.left}
+        return {
+            **super().describe(),
+            "radius_m": self.radius_m,
+            "left": self.left,
+            "start": list(self.start),
+            "heading_rad": self.heading_rad,
+        }
 
 
 class PolylinePath(Path):

@@ -197,10 +197,12 @@ class Bridge:
         self._sensor_loop: Loop | None = None
         self._control_loop: Loop | None = None
         self._t = 0.0
+        self._last_k: int | None = None
 
     # ----------------------------------------------------------------- the two loops
     async def _sensor_step(self, k: int, t: float) -> None:
         self._t = t
+        self._last_k, k_prev = k, self._last_k
         sup = self.supervisor
         motors = self.io.motors
         timeout = self.cfg.control.safety.feedback_timeout_s
@@ -216,7 +218,8 @@ class Bridge:
             sup.drive_event(t, kind, node, detail)
         sup.sensors(t, gyro_s is not None, incl_s is not None, any(e.ok for _, _, e in vo_items))
         frame = SensorFrame(
-            dt_s=self.sensor_period,
+            # Skipped cycles (real-time overruns) are time the estimator must still cover.
+            dt_s=self.sensor_period * (k - k_prev if k_prev is not None else 1),
             steering_rad=np.asarray(fb.steering_rad, dtype=float),
             wheel_rate_rad_s=np.asarray(fb.wheel_rate_rad_s, dtype=float),
             gyro_yaw_rate_rad_s=None if gyro_s is None else gyro_s.yaw_rate_rad_s,
@@ -268,7 +271,13 @@ class Bridge:
                     "wheel_rate_rad_s": _list(cmd.wheel_rate_rad_s),
                 },
             )
-            self.rec.log("/controller", t, {"mode": self.mode, **_jsonable(cmd.info)})
+            # estimate_t_s: which estimate this command came from (in real time the control
+            # step may run before or after the sensor step of the same deadline); replay uses it.
+            self.rec.log(
+                "/controller",
+                t,
+                {"mode": self.mode, "estimate_t_s": self.est.t_s, **_jsonable(cmd.info)},
+            )
         if self.progress is not None and self.result.errors:
             _, le, th = self.result.errors[-1]
             self.progress(

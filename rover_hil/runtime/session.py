@@ -222,6 +222,7 @@ class DriveSession:
             "mode": self.mode,
             "path": self.path_kind,
             "path_length_m": self.path.length_m,
+            "path_spec": self.path.describe(),  # enough to rebuild the path (rover-hil replay)
             "slope_deg": cfg.sim.plant.slope_deg if self.builtin_sim else None,
             "soil": cfg.soil.name,
             "sim_soil": cfg.sim_soil.name if self.builtin_sim else None,
