@@ -382,10 +382,12 @@ class MotorController:
         """Feedback once every enabled node answered the latest SYNC, or at the timeout."""
         loop = asyncio.get_running_loop()
         with self._lock:
-            if self._pending <= 0:
-                return self.feedback()
-            fut = loop.create_future()
-            self._waiter = (loop, fut)
+            done = self._pending <= 0
+            if not done:
+                fut = loop.create_future()
+                self._waiter = (loop, fut)
+        if done:  # every answer came before we waited (feedback() takes the lock itself)
+            return self.feedback()
         try:
             await asyncio.wait_for(fut, timeout_s)
         except TimeoutError:

@@ -214,3 +214,20 @@ def test_frame_loss_shows_in_freshness() -> None:
         assert all(fb.fresh.values())
 
     run(body)
+
+
+def test_wait_feedback_returns_when_every_answer_came_before_the_wait() -> None:
+    """Regression: the answers to a SYNC can all arrive before wait_feedback() is called
+    (an in-process simulator is that fast); this once deadlocked on the master's lock."""
+
+    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+        for _ in range(5):
+            mc.sync()
+            deadline = time.monotonic() + 2.0
+            while mc._pending > 0 and time.monotonic() < deadline:
+                time.sleep(0.001)  # block the loop: the answers land before we wait
+            assert mc._pending <= 0
+            fb = await asyncio.wait_for(mc.wait_feedback(1.0), 2.0)
+            assert all(fb.fresh.values())
+
+    run(body)
