@@ -16,3 +16,22 @@ steer_mode: 8                       # 0x6060 of steering motors: 8 cyclic synchr
 drive_profile_accel_rad_s2: 10.0    # 0x6083 / 0x6084 profile acceleration / deceleration, wheel side [rad/s^2]
 quick_stop_decel_rad_s2: 20.0       # 0x6085 quick stop deceleration, wheel side [rad/s^2]
 state_timeout_s: 1.0                # CiA 402 state change must show in 0x6041 within this [s]
+bench:                              # rover-hil bench (docs/bench.md): test signals and pass limits
+  enable_max_s: 0.5                 # enable operation shows in 0x6041 within this [s]
+  disable_max_s: 1.0                # quick stop to rest, then disable voltage, within this [s]
+  standstill_rad_s: 0.01            # a motor is at rest below this speed [rad/s]
+  drive_step_rad_s: 2.0             # drive motors: velocity step 0 -> this, wheel side [rad/s]
+  drive_step_hold_s: 0.8            # ... held this long [s]
+  drive_ramp_rad_s2: 5.0            # then a velocity ramp +step -> -step at this rate [rad/s^2]
+  drive_ramp_hold_s: 0.4            # ... and a hold at -step [s]
+  steady_window_s: 0.3              # steady-state error: mean over the last part of a hold [s]
+  rise_time_max_s: 0.35             # velocity step 10 % -> 90 % within this [s]
+  steady_state_error_max_rad_s: 0.02  # |target - mean actual| at the end of a hold [rad/s]
+  ramp_error_max_rad_s: 0.15        # |target - actual| in the second half of the ramp [rad/s]
+  steer_step_deg: 15.0              # steering motors: position steps 0 -> +this -> -this -> 0 [deg]
+  steer_step_hold_s: 0.8            # each step held this long [s]
+  settle_band_deg: 0.2              # settled: within this of the target for the rest of the hold [deg]
+  settle_time_max_s: 0.7            # [s] (the 2 x step_deg swing at the steering rate limit takes 0.5 s)
+  overshoot_max_pct: 5.0            # beyond the target, % of the step size
+  heartbeat_test_rate_rad_s: 2.0    # drive motors run at this when the master heartbeat stops [rad/s]
+  heartbeat_stop_margin_s: 0.2      # at rest within heartbeat_timeout_ms + rate / quick_stop_decel + this [s]

@@ -86,6 +86,11 @@ class SimRig:
         # Frames are rendered only when someone looks: a run without VO skips the cost.
         sinks = list(camera_sinks)
         self.camera = CameraSim(cfg.sensors.camera, cfg.sim.camera, sinks) if sinks else None
+        if self.camera is not None:
+            # Make the sand under the start pose (and, in the background, around it) now:
+            # made on the first SYNC it stalled that SYNC by about 100 ms.
+            st = self.plant.state
+            self.camera.renderer.render_clean(st.x_m, st.y_m, st.yaw_rad)
         self.faults = [_FaultState(f) for f in faults]
         self.t_s = 0.0
         self.sync_count = 0

@@ -257,6 +257,8 @@ class BusConfig:
     bitrate: int = num(gt=0, le=1_000_000)
     # The far end is a firmware-sim process: its serial ptys and camera socket are linked here.
     sim_link_dir: str | None = None
+    # Replaces drives.yaml's heartbeat_timeout_ms on this bus (see config/bus/sim.yaml).
+    heartbeat_timeout_ms: int | None = num(None, gt=0, le=65535)
 
 
 @dataclass(frozen=True)
@@ -678,6 +680,10 @@ def load(
                 _apply(raw, parts[1:], value, text)
         built[section] = build(SoilConfig, raw, _display(path))
 
+    if built["bus"].heartbeat_timeout_ms is not None:
+        built["drives"] = dataclasses.replace(
+            built["drives"], heartbeat_timeout_ms=built["bus"].heartbeat_timeout_ms
+        )
     _cross_check(built, shown)
     return Config(config_dir=cdir, **built)
 

@@ -2,3 +2,9 @@
 interface: virtual
 channel: rover-hil
 bitrate: 1000000
+# The built-in simulator's drives live in the bridge's own Python process: their heartbeat
+# timers share one interpreter (and its GIL) with the bridge and the plant, and on a loaded
+# 2-core machine they were measured starved for 300-400 ms while the bridge ran flat out in
+# lockstep. Real drives are separate hardware; on this profile only, the consumer timeout
+# (master and drives) is 1 s instead of drives.yaml's 300 ms. docs/safety.md says so.
+heartbeat_timeout_ms: 1000
