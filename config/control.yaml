@@ -38,7 +38,7 @@ estimator:              # rover_hil/estimation/estimator.py: complementary filte
 feedforward:
   replan_step_deg: 0.25           # slope estimate quantised before planning (a plan ~tens of ms)
 merged:
-  correction_time_constant_s: 2.0 # low-pass of (measured - predicted) wheel slip angle
+  correction_time_constant_s: 0.3 # low-pass of (measured - predicted) wheel slip angle (docs/control.md, "Measured")
 telemetry:              # run directory recording (rover_hil/telemetry, docs/telemetry.md)
   queue_size: 20000     # messages buffered for the writer thread (~10 s of a 50 Hz run); full: dropped, counted
   flush_interval_s: 0.5 # MCAP chunk closed and files flushed this often: data older is crash-safe

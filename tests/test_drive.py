@@ -1,0 +1,233 @@
+"""`rover-hil drive` end to end against the built-in simulator: real CANopen frames on a
+python-can virtual bus, real serial frames, real rendered camera frames through OpenCV VO,
+closed loop on simulated time. Each run is made once per module and shared by the tests."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from rover_hil.cli import main
+from rover_hil.telemetry.reader import read_run
+
+ROOT = Path(__file__).resolve().parent.parent
+pytestmark = pytest.mark.timeout(600)
+
+SUMMARY_KEYS = {
+    "mode",
+    "path",
+    "slope_deg",
+    "duration_s",
+    "distance_error_m",
+    "orientation_error_deg",
+    "estimated",
+    "final_pose",
+    "loops",
+    "faults",
+    "exit_reason",
+}
+
+
+def drive(out: Path, *args: str) -> dict:
+    code = main(["drive", "--out", str(out), "--json", *args])
+    summary = json.loads((out / "summary.json").read_text())
+    summary["_exit_code"] = code
+    return summary
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The closed-loop runs the tests below judge, keyed by name (made lazily)."""
+    cache: dict = {}
+    base = tmp_path_factory.mktemp("drive")
+
+    def get(name: str, *args: str) -> dict:
+        if name not in cache:
+            cache[name] = drive(base / name, *args)
+            cache[name]["_dir"] = base / name
+        return cache[name]
+
+    return get  # type: ignore[return-value]
+
+
+def test_feedback_on_10_deg_ends_on_the_path(runs) -> None:
+    s = runs("feedback", "--mode", "feedback", "--slope", "10")
+    assert s["_exit_code"] == 0 and s["exit_reason"] == "path_end"
+    assert SUMMARY_KEYS <= set(s)
+    assert s["ground_truth"] is True and s["slope_deg"] == 10.0
+    assert abs(s["final_pose"]["y"]) < 0.03
+    assert abs(s["distance_error_m"]["final"]) < 0.03
+    assert s["final_pose"]["x"] == pytest.approx(1.0, abs=0.01)
+    for loop in ("sensor", "control"):
+        timing = s["loops"][loop]
+        assert set(timing) >= {"period_ms", "lateness_ms", "exec_ms", "overruns"}
+        assert set(timing["exec_ms"]) == {"p50", "p99", "max"}
+    assert s["loops"]["sensor"]["period_ms"] == pytest.approx(20.0)
+    assert s["loops"]["control"]["period_ms"] == pytest.approx(200.0)
+
+
+def test_no_control_slides_downhill(runs) -> None:
+    s = runs("none", "--mode", "none", "--slope", "10")
+    assert s["exit_reason"] == "path_end"
+    # The paper's baseline: steering 0, every wheel 0.3 rad/s; the rover slides down.
+    assert s["final_pose"]["y"] <= -0.1
+    assert s["distance_error_m"]["rms"] > 0.05
+
+
+def test_merged_beats_both_when_the_model_is_right(runs) -> None:
+    res = {m: runs(m, "--mode", m, "--slope", "10") for m in ("feedforward", "feedback", "merged")}
+    rms = {m: s["distance_error_m"]["rms"] for m, s in res.items()}
+    assert all(s["exit_reason"] == "path_end" for s in res.values())
+    assert rms["merged"] < rms["feedback"] and rms["merged"] < rms["feedforward"], rms
+
+
+def test_merged_with_a_soil_mismatch(runs) -> None:
+    """The controller believes 'toyoura'; the simulated sand is 'toyoura-dense'. Measured
+    (docs/control.md): merged beats feed-forward by two orders of magnitude and ties with
+    feedback, both at the estimator's error floor; it does not beat feedback here."""
+    res = {
+        m: runs(f"mm-{m}", "--mode", m, "--slope", "10", "--sim-soil", "toyoura-dense")
+        for m in ("feedforward", "feedback", "merged")
+    }
+    for s in res.values():
+        assert s["exit_reason"] == "path_end" and s["sim_soil"] == "toyoura-dense"
+    rms = {m: s["distance_error_m"]["rms"] for m, s in res.items()}
+    # Feed-forward alone follows the wrong model and drifts uphill (the paper's model error).
+    assert res["feedforward"]["final_pose"]["y"] > 0.05
+    assert rms["feedforward"] > 20 * rms["merged"], rms
+    # Within 1 mm of feedback: the visual odometry's truth-minus-estimate offset.
+    assert rms["merged"] < rms["feedback"] + 0.001, rms
+
+
+def test_arc_and_waypoint_paths_are_followed(runs, tmp_path: Path) -> None:
+    arc = runs("arc", "--path", "arc", "--radius", "1.5", "--length", "0.4", "--slope", "5")
+    assert arc["exit_reason"] == "path_end" and arc["path"] == "arc"
+    # Eq 15 has no curvature term: feedback lags outward on an arc (measured 20 mm at the
+    # end of this one); merged adds the curvature feed-forward and stays within a few mm.
+    assert arc["distance_error_m"]["rms"] < 0.02
+    assert abs(arc["distance_error_m"]["final"]) < 0.03
+    arc_m = runs(
+        "arc-merged",
+        "--mode",
+        "merged",
+        "--path",
+        "arc",
+        "--radius",
+        "1.5",
+        "--length",
+        "0.4",
+        "--slope",
+        "5",
+    )
+    assert arc_m["exit_reason"] == "path_end"
+    assert abs(arc_m["distance_error_m"]["final"]) < 0.005
+    # The arc turns left from heading 0: it ends at yaw 0.4 / 1.5 rad.
+    assert math.radians(arc_m["final_pose"]["yaw_deg"]) == pytest.approx(0.4 / 1.5, abs=0.03)
+    assert arc_m["distance_error_m"]["rms"] < arc["distance_error_m"]["rms"]
+    wp = tmp_path / "wp.csv"
+    wp.write_text("x_m,y_m\n0,0\n0.2,0\n0.4,0.03\n")
+    s = runs("waypoints", "--path", "waypoints", "--waypoints", str(wp), "--slope", "5")
+    assert s["exit_reason"] == "path_end" and s["path"] == "waypoints"
+    assert s["distance_error_m"]["rms"] < 0.01
+    assert abs(s["distance_error_m"]["final"]) < 0.02
+    assert s["final_pose"]["x"] == pytest.approx(0.4, abs=0.01)
+
+
+def test_same_seed_same_result(tmp_path: Path) -> None:
+    a = drive(tmp_path / "a", "--duration", "3", "--seed", "7")
+    b = drive(tmp_path / "b", "--duration", "3", "--seed", "7")
+    c = drive(tmp_path / "c", "--duration", "3", "--seed", "8")
+    for key in ("distance_error_m", "orientation_error_deg", "estimated", "final_pose"):
+        assert a[key] == b[key]
+    assert a["exit_reason"] == "duration" and a["duration_s"] == pytest.approx(3.0)
+    assert a["estimated"] != c["estimated"]  # the seed reaches the sensor noise
+
+
+def test_run_directory_holds_every_file(runs) -> None:
+    s = runs("feedback", "--mode", "feedback", "--slope", "10")
+    d: Path = s["_dir"]
+    for name in ("summary.json", "config.yaml", "telemetry.mcap", "can.log"):
+        assert (d / name).stat().st_size > 0, name
+    data = read_run(d, topics=["/rover/pose", "/rover/ground_truth", "/wheels/targets"])
+    assert data.complete
+    assert len(data.topics["/rover/ground_truth"].messages) > 1000
+    assert len(data.topics["/wheels/targets"].messages) > 100
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--path", "arc"], "--path arc needs --radius M"),
+        (["--path", "waypoints"], "--path waypoints needs --waypoints FILE"),
+        (
+            ["--path", "waypoints", "--waypoints", "/nonexistent.csv"],
+            "--waypoints /nonexistent.csv: cannot read",
+        ),
+        (["--slope", "80"], "--slope 80.0: must be within -45..45 deg"),
+        (["--speed", "-1"], "--speed -1.0: must be > 0 m/s"),
+        (["--inject", "melt:1@2"], "--inject melt:1@2: unknown fault kind 'melt'"),
+        (["--bus", "moon"], "config/bus/moon.yaml: file not found"),
+        (["--soil", "clay"], "config/soil/clay.yaml: file not found"),
+        (["--duration", "0"], "--duration 0.0: must be > 0 s"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args: list[str], message: str, tmp_path: Path) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "rover_hil.cli", "drive", "--out", str(tmp_path / "x"), *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr
+    assert message in lines[0]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_stops_safely_and_finalises_every_file(sig: signal.Signals, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "rover_hil.cli",
+            "drive",
+            "--realtime",
+            "--duration",
+            "60",
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    deadline = time.monotonic() + 60
+    # Wait until the run is under way (telemetry flowing), then signal it.
+    while time.monotonic() < deadline and not (out / "telemetry.mcap").exists():
+        time.sleep(0.1)
+    time.sleep(3.0)
+    p.send_signal(sig)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 1, stderr
+    assert "Traceback" not in stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["exit_reason"] == "signal" and sig.name in s["exit_detail"]
+    data = read_run(out, topics=["/rover/pose"])
+    assert data.complete  # MCAP footer written: the file was finalised
+    assert len(data.topics["/rover/pose"].messages) > 50
+    assert (out / "can.log").stat().st_size > 0
+    assert "exit: signal" in stdout
