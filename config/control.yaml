@@ -27,6 +27,9 @@ safety:                 # the supervisor's thresholds (docs/safety.md)
   max_slip_ratio: 0.98           # |s_i| of every wheel above this for max_slip_time_s: stuck
   max_slip_time_s: 5.0
   feedback_timeout_s: 0.5        # wall time to wait for the drives' TPDOs after a SYNC
+  lockstep_feedback_timeout_s: 0.05  # the same with the in-process simulator in lockstep (it answers in ~1 ms)
+  stall_rate_error_rad_s: 0.1    # a drive whose wheel rate stays this far from its target ...
+  stall_time_s: 2.0              # ... for this long (and by more than half the target) is stalled
 estimator:              # rover_hil/estimation/estimator.py: complementary filter (docs/control.md)
   velocity_time_constant_s: 0.5   # VO body velocity low-pass; VO moves ~0.7 mm/frame at 20 mm/s
   slope_time_constant_s: 0.5      # inclinometer slope low-pass

@@ -359,6 +359,7 @@ class DriveArray:
         self.s_rate_max = z(4)
         self.lo, self.hi = np.full(4, -np.inf), np.full(4, np.inf)
         self._watched: set[int] = set()
+        self.locked = [False] * 4  # stuck-wheel fault: wheel index -> locked
         self._sync_count = 0
         self._stop = threading.Event()
         self._supervisor: threading.Thread | None = None
@@ -405,10 +406,10 @@ class DriveArray:
             return
         n = max(1, math.ceil(dt / MAX_SUBSTEP_S - 1e-9))
         h = dt / n
+        # Plain floats per wheel: on 4-element arrays numpy's per-call overhead dominated
+        # (this runs 4x per SYNC); IEEE float64 either way, so the results are the same.
         with self._lock:
-            follow = np.zeros(4, bool)
-            ramp_down = np.zeros(4, bool)
-            s_follow = np.zeros(4, bool)
+            follow, ramp_down, s_follow = [False] * 4, [False] * 4, [False] * 4
             for drv in self.drives:
                 if drv.kind == "drive":
                     follow[drv.wheel] = drv.state is p.State.OPERATION_ENABLED
@@ -418,37 +419,64 @@ class DriveArray:
                     )
                 else:
                     s_follow[drv.wheel] = drv.state is p.State.OPERATION_ENABLED
-            powered = follow | ramp_down
-            w_cmd = np.where(follow, np.clip(self.target_w, -self.v_max, self.v_max), 0.0)
-            speeding_up = (np.abs(w_cmd) > np.abs(self.w)) & (w_cmd * self.w >= 0)
-            ramp = np.where(speeding_up, self.accel, self.decel)
-            ramp = np.minimum(np.where(ramp_down, self.qs_decel, ramp), self.accel_max)
+            inertia, tmax, amax = self.inertia, self.torque_max, self.accel_max
             # exact discrete first-order velocity loop; stopping ramps (quick stop, fault
             # reaction) follow the ramp alone, so that they end at standstill
-            gain = np.where(ramp_down, 1.0, 1.0 - math.exp(-h / self.tau_v))
+            v_gain = 1.0 - math.exp(-h / self.tau_v)
             s_gain = 1.0 - math.exp(-h / self.tau_p)
-            tgt = np.where(s_follow, np.clip(self.target_delta, self.lo, self.hi), self.delta)
-            s_rate = np.minimum(self.s_rate_max, self.steer_rate_max)
-            saturated = np.zeros(4, bool)
-            for _ in range(n):
-                want = np.clip((w_cmd - self.w) * gain, -ramp * h, ramp * h)
-                t_need = self.inertia * want / h + self.load
-                t_motor = np.clip(t_need, -self.torque_max, self.torque_max)
-                saturated |= powered & (np.abs(t_need) > self.torque_max)
-                w_new = self.w + (t_motor - self.load) / self.inertia * h
-                # unpowered: the self-locking gear brakes the wheel at the drive's ramp limit
-                coast = np.sign(self.w) * np.maximum(np.abs(self.w) - self.accel_max * h, 0.0)
-                w_new = np.where(powered, w_new, coast)
-                self.torque = np.where(powered, t_motor, 0.0)
-                self.theta += 0.5 * (self.w + w_new) * h
-                self.w = w_new
-                step = np.clip((tgt - self.delta) * s_gain, -s_rate * h, s_rate * h)
-                self.delta += step
-                self.delta_rate = step / h
-            err = np.abs(w_cmd - self.w)
-            reached = err <= self.accel_max * h
-            s_reached = np.abs(tgt - self.delta) <= s_rate * h
-            s_limited = s_follow & ((self.target_delta < self.lo) | (self.target_delta > self.hi))
+            reached, saturated, s_reached, s_limited = [], [], [], []
+            w_all, th_all, tq_all = self.w.tolist(), self.theta.tolist(), self.torque.tolist()
+            locked = self.locked
+            d_all, dr_all = self.delta.tolist(), self.delta_rate.tolist()
+            for i in range(4):
+                rd = ramp_down[i]
+                powered = follow[i] or rd
+                w, theta, torque = w_all[i], th_all[i], tq_all[i]
+                load = float(self.load[i])
+                v_max = float(self.v_max[i])
+                w_cmd = min(max(float(self.target_w[i]), -v_max), v_max) if follow[i] else 0.0
+                speeding_up = abs(w_cmd) > abs(w) and w_cmd * w >= 0
+                ramp = float(self.accel[i] if speeding_up else self.decel[i])
+                ramp = min(float(self.qs_decel[i]) if rd else ramp, amax)
+                gain = 1.0 if rd else v_gain
+                lo, hi, t_delta = float(self.lo[i]), float(self.hi[i]), float(self.target_delta[i])
+                delta, delta_rate = d_all[i], dr_all[i]
+                tgt = min(max(t_delta, lo), hi) if s_follow[i] else delta
+                s_rate = min(float(self.s_rate_max[i]), self.steer_rate_max)
+                sat = False
+                for _ in range(n):
+                    want = min(max((w_cmd - w) * gain, -ramp * h), ramp * h)
+                    t_need = inertia * want / h + load
+                    t_motor = min(max(t_need, -tmax), tmax)
+                    sat = sat or (powered and abs(t_need) > tmax)
+                    if powered:
+                        w_new = w + (t_motor - load) / inertia * h
+                        torque = t_motor
+                    else:
+                        # unpowered: the self-locking gear brakes the wheel at the ramp limit
+                        sign = 1.0 if w > 0 else (-1.0 if w < 0 else 0.0)
+                        w_new = sign * max(abs(w) - amax * h, 0.0)
+                        torque = 0.0
+                    if locked[i]:
+                        w_new = 0.0  # a wheel locked in the sand: the motor stalls
+                    theta += 0.5 * (w + w_new) * h
+                    w = w_new
+                    step = min(max((tgt - delta) * s_gain, -s_rate * h), s_rate * h)
+                    delta += step
+                    delta_rate = step / h
+                w_all[i], th_all[i], tq_all[i], d_all[i], dr_all[i] = (
+                    w,
+                    theta,
+                    torque,
+                    delta,
+                    delta_rate,
+                )
+                reached.append(abs(w_cmd - w) <= amax * h)
+                saturated.append(sat)
+                s_reached.append(abs(tgt - delta) <= s_rate * h)
+                s_limited.append(s_follow[i] and (t_delta < lo or t_delta > hi))
+            self.w, self.theta, self.torque = np.array(w_all), np.array(th_all), np.array(tq_all)
+            self.delta, self.delta_rate = np.array(d_all), np.array(dr_all)
             for drv in self.drives:
                 i = drv.wheel
                 if drv.kind == "drive":
@@ -461,6 +489,11 @@ class DriveArray:
                     stopped = True  # the steering holds its angle at once
                 if drv.state is p.State.FAULT_REACTION_ACTIVE and stopped:
                     drv.state = sm.on_fault_reaction_done(drv.state)
+
+    def lock_wheel(self, wheel: int, locked: bool) -> None:
+        """Stuck-wheel fault: the wheel (0..3) cannot turn; its motor stalls at the torque
+        limit, and its encoder shows it."""
+        self.locked[wheel] = locked
 
     def wheel_rates_rad_s(self) -> np.ndarray:
         return self.w.copy()

@@ -197,6 +197,7 @@ class SimRig:
             self.drives.set_frame_loss(float(f.target) / 100.0 if on else 0.0, self.rng)
         elif k == "stuck-wheel":
             self.plant.set_wheel_stuck(int(f.target) - 1, on)
+            self.drives.lock_wheel(int(f.target) - 1, on)
         elif k == "gyro-dropout":
             self.gyro_link.set_dropout(on)
         elif k == "inclinometer-dropout":

@@ -147,6 +147,9 @@ class Safety:
     max_slip_ratio: float = num(gt=0, le=1)
     max_slip_time_s: float = num(gt=0)
     feedback_timeout_s: float = num(gt=0)
+    lockstep_feedback_timeout_s: float = num(gt=0)
+    stall_rate_error_rad_s: float = num(gt=0)
+    stall_time_s: float = num(gt=0)
 
 
 @dataclass(frozen=True)

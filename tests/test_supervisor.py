@@ -80,3 +80,33 @@ def test_telemetry_error_stops() -> None:
     assert s.stop is None
     s.recorder_error("[Errno 28] No space left on device")
     assert s.stop.reason == "telemetry"
+
+
+def test_a_wheel_that_does_not_follow_its_target_stops_the_run() -> None:
+    s = make()
+    t = 0.0
+    while t < SAFETY.stall_time_s + 0.5:
+        s.tracking(t, [0.4, 0.4, 0.4, 0.4], [0.39, 0.41, 0.0, 0.4])
+        t += 0.02
+    assert s.stop is not None and s.stop.reason == "drive_stall"
+    assert s.stop.detail.startswith("wheel 3:")
+
+
+def test_a_wheel_ramping_to_its_target_is_not_stalled() -> None:
+    s = make()
+    t = 0.0
+    while t < 3 * SAFETY.stall_time_s:
+        s.tracking(t, [0.4] * 4, [min(0.4, t)] * 4)  # 1 rad/s^2 ramp: follows within 0.4 s
+        t += 0.02
+    assert s.stop is None
+
+
+def test_stall_time_is_not_forgotten_while_the_target_is_near_zero() -> None:
+    s = make()
+    t = 0.0
+    while t < 2 * SAFETY.stall_time_s + 1.0:  # only half of the time counts
+        # Wheel 3 locked; the controller's target for it alternates between 0.4 and 0.
+        w3 = 0.4 if int(t / 0.2) % 2 == 0 else 0.0
+        s.tracking(t, [0.4, 0.4, w3, 0.4], [0.4, 0.4, 0.0, 0.4])
+        t += 0.02
+    assert s.stop is not None and s.stop.reason == "drive_stall"

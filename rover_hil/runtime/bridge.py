@@ -205,7 +205,8 @@ class Bridge:
         self._last_k, k_prev = k, self._last_k
         sup = self.supervisor
         motors = self.io.motors
-        timeout = self.cfg.control.safety.feedback_timeout_s
+        safety = self.cfg.control.safety
+        timeout = safety.lockstep_feedback_timeout_s if self.lockstep else safety.feedback_timeout_s
         motors.sync()
         fb = await motors.wait_feedback(timeout)
         gyro_s, incl_s = await self._serial_samples(timeout)
@@ -237,6 +238,8 @@ class Bridge:
         self.result.errors.append((t, pp.lateral_error_m, theta_e))
         self.result.estimates.append((t, est))
         sup.estimate(t, pp.lateral_error_m, list(est.wheel_slip_ratio))
+        if self._last_cmd is not None:
+            sup.tracking(t, _list(self._last_cmd.wheel_rate_rad_s), _list(fb.wheel_rate_rad_s))
         if self.rec is not None:
             sup.recorder_error(self.rec.error)
             self._record_sensor(t, fb, est, pp, theta_e, gyro_s, incl_s, vo_items)
@@ -415,6 +418,9 @@ class Bridge:
                 await self.vo.stop()
             try:
                 await self.io.motors.safe_stop()
+                self.supervisor.events.append(
+                    {"t_s": self._t, "kind": "safe_stop", "node_id": None, "detail": "done"}
+                )
             except Exception as e:  # a stop must not mask why the run ended
                 log.error("safe stop failed: %s", e)
                 self.supervisor.events.append(

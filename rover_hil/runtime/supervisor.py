@@ -59,6 +59,8 @@ class Supervisor:
     clamps: int = 0
     degraded: set[str] = field(default_factory=set)
     _slip_since: float | None = None
+    _stall_acc: list = field(default_factory=lambda: [0.0] * 4)
+    _stall_t: float | None = None
 
     def __post_init__(self) -> None:
         s = self.safety
@@ -145,6 +147,27 @@ class Supervisor:
                 )
         else:
             self._slip_since = None
+
+    def tracking(self, t_s: float, target_rad_s: list[float], actual_rad_s: list[float]) -> None:
+        """A drive that does not follow its wheel-rate target (stuck wheel, torque limit,
+        a drive that left OPERATION ENABLED) for stall_time_s stops the run. Time counts
+        while the wheel misses a real target; it is forgotten only when the wheel follows
+        one again (a near-zero target neither counts nor clears)."""
+        s = self.safety
+        dt = t_s - self._stall_t if self._stall_t is not None else 0.0
+        self._stall_t = t_s
+        for i, (w_t, w_a) in enumerate(zip(target_rad_s, actual_rad_s, strict=True)):
+            err = abs(w_t - w_a)
+            if err > s.stall_rate_error_rad_s and err > 0.5 * abs(w_t):
+                self._stall_acc[i] += dt
+                if self._stall_acc[i] > s.stall_time_s:
+                    self._trip(
+                        "drive_stall",
+                        f"wheel {i + 1}: rate {w_a:+.3f} rad/s, target {w_t:+.3f} rad/s: not "
+                        f"following for more than {s.stall_time_s:g} s",
+                    )
+            elif abs(w_t) >= s.stall_rate_error_rad_s:
+                self._stall_acc[i] = 0.0
 
     def clamped(self, n: int) -> None:
         self.clamps += n
