@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint format bench test-vcan clean
+.PHONY: run test lint format bench bench-quick test-vcan clean
 
 run: $(STAMP)
 	$(BIN)/rover-hil drive --path straight
@@ -19,6 +19,16 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[test]'
 	touch $(STAMP)
+
+# The performance suite (about 10 minutes; `make bench-quick` about 3): docs/PERFORMANCE.md.
+bench: $(STAMP)
+	$(BIN)/python tools/bench_all.py
+
+bench-quick: $(STAMP)
+	$(BIN)/python tools/bench_all.py --quick
+
+test-vcan: $(STAMP)
+	$(BIN)/python -m pytest -m vcan -ra tests/
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

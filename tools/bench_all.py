@@ -1,0 +1,111 @@
+"""`make bench`: every benchmark of tools/ in one invocation, each printing one line per
+figure with its baseline, our figure and their ratio (measured in the same run), then the
+lot written into docs/PERFORMANCE.md between the `bench:begin` / `bench:end` markers with
+the machine description. The rest of that file (what was changed for each gain) is kept.
+
+Usage: .venv/bin/python tools/bench_all.py [--quick] [--no-write]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DOC = ROOT / "docs" / "PERFORMANCE.md"
+BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
+
+
+def machine() -> str:
+    import cv2
+    import numpy
+
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (
+        f"- date: {datetime.datetime.now().isoformat(timespec='seconds')}\n"
+        f"- nproc: {os.cpu_count()}, CPU: {cpu}, load average at start: "
+        f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}\n"
+        f"- {platform.system()} {platform.release()}, Python {platform.python_version()}, "
+        f"numpy {numpy.__version__}, OpenCV {cv2.__version__}"
+    )
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="short runs (about 2 minutes)")
+    ap.add_argument("--no-write", action="store_true", help="do not touch docs/PERFORMANCE.md")
+    args = ap.parse_args()
+    q = args.quick
+    work = Path(tempfile.mkdtemp(prefix="bench-"))
+    py = sys.executable
+    benches = [
+        (
+            "Loop timing (real time)",
+            ["tools/bench_loops.py", "--keep", str(work)] + (["--quick"] if q else []),
+        ),
+        (
+            "CAN frames and bus load",
+            ["tools/bench_bus.py", "--can-log", str(work / "realtime-idle" / "can.log")],
+        ),
+        (
+            "Accelerated simulation and memory",
+            ["tools/bench_sim.py"] + (["--quick"] if q else ["--full"]),
+        ),
+        (
+            "Control compute per 5 Hz cycle",
+            ["tools/bench_control.py"] + (["--cycles", "500"] if q else []),
+        ),
+        (
+            "Visual odometry",
+            ["tools/bench_vo.py"] + (["--pairs", "20", "--paced-s", "1"] if q else []),
+        ),
+        ("Terramechanics", ["tools/bench_terramechanics.py"]),
+    ]
+    parts = [
+        f"Measured by `make bench{'-quick' if q else ''}` "
+        f"(`tools/bench_all.py{' --quick' if q else ''}`).\n\n{machine()}\n"
+    ]
+    failed = 0
+    for title, cmd in benches:
+        print(f"== {title}: {' '.join(cmd)}", flush=True)
+        t0 = time.perf_counter()
+        p = subprocess.run([py, *cmd], cwd=ROOT, capture_output=True, text=True)
+        out = p.stdout.rstrip()
+        print(out, flush=True)
+        if p.returncode != 0:
+            failed += 1
+            out += f"\n(exit {p.returncode}) {p.stderr.strip()[-600:]}"
+            print(p.stderr, file=sys.stderr)
+        parts.append(
+            f"### {title}\n\n`{' '.join(cmd)}` ({time.perf_counter() - t0:.0f} s)\n\n"
+            f"```\n{out}\n```\n"
+        )
+    if not args.no_write:
+        block = f"{BEGIN}\n## Figures\n\n" + "\n".join(parts) + f"{END}"
+        text = DOC.read_text() if DOC.exists() else f"# Performance\n\n{BEGIN}\n{END}\n"
+        if BEGIN in text and END in text:
+            head, rest = text.split(BEGIN, 1)
+            text = head + block + rest.split(END, 1)[1]
+        else:
+            text = text.rstrip() + "\n\n" + block + "\n"
+        DOC.write_text(text)
+        print(f"wrote {DOC}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,108 @@
+"""Accelerated simulation: wall time of `rover-hil drive --path straight` (lockstep on
+simulated time against the built-in simulator) as a real-time factor, with and without the
+camera / VO in the loop, and the peak RSS of each run.
+
+Every run is the real command line (`rover-hil drive`, a child process); its wall time is
+measured from spawn to exit, so interpreter start-up, config and LUT loading, bring-up and
+the telemetry flush at the end are all included. Baselines, measured in the same invocation:
+- real-time factor: real time itself (1x; the run takes exactly its rover time), and the
+  goal (>= 10x with VO, >= 50x without);
+- peak RSS: a bare interpreter that only imports what a drive run imports (numpy, OpenCV,
+  canopen, python-can, scipy, mcap), i.e. the floor no run can get below.
+
+Without the camera the estimator has no VO and the supervisor's VO dropout limit would end
+the run after 2 s (`vo_lost`), so the camera-less run lifts that limit
+(`--set control.safety.vo_max_dropout_s=...`) and runs for a fixed rover time.
+
+Usage: .venv/bin/python tools/bench_sim.py [--duration S] [--full] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+GOAL_RTF = {"with VO": 10.0, "no camera": 50.0}
+NO_VO_LIMIT = ["--set", "control.safety.vo_max_dropout_s=1000000"]
+IMPORT_FLOOR = "import numpy, scipy.optimize, cv2, canopen, can, mcap.writer, yaml"
+
+
+def run_child(argv: list[str]) -> tuple[float, float, int]:
+    """(wall s, peak RSS MiB, exit code) of one child process."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, ru = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+    if proc.returncode not in (0, 1):
+        raise SystemExit(f"{' '.join(argv)} failed ({proc.returncode}): {err.strip()[-400:]}")
+    return wall, ru.ru_maxrss / 1024.0, proc.returncode  # Linux: ru_maxrss in KiB
+
+
+def drive(out: Path, extra: list[str], sets: list[str] = ()) -> dict:  # type: ignore[assignment]
+    """One `rover-hil [sets] drive --path straight --out OUT [extra]` run and its figures."""
+    cmd = [str(BIN / "rover-hil"), *sets, "drive", "--path", "straight", "--out", str(out), *extra]
+    wall, rss, rc = run_child(cmd)
+    s = json.loads((out / "summary.json").read_text())
+    return {
+        "wall_s": wall,
+        "rss_mib": rss,
+        "rc": rc,
+        "rover_s": float(s["duration_s"]),
+        "exit": s["exit_reason"],
+        "final": s.get("final_pose"),
+        "exec_p50_ms": s["loops"]["sensor"]["exec_ms"]["p50"],
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=50.0, help="rover seconds per run")
+    ap.add_argument(
+        "--full", action="store_true", help="also time the default drive to the end of the path"
+    )
+    ap.add_argument("--quick", action="store_true", help="10 s runs, no full drive")
+    ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
+    args = ap.parse_args()
+    dur = 10.0 if args.quick else args.duration
+    tmp = Path(tempfile.mkdtemp(prefix="bench_sim-"))
+    floor_wall, floor_rss, _ = run_child([sys.executable, "-c", IMPORT_FLOOR])
+    runs = {
+        "with VO": drive(tmp / "vo", ["--duration", f"{dur:g}"]),
+        "no camera": drive(tmp / "nocam", ["--no-camera", "--duration", f"{dur:g}"], NO_VO_LIMIT),
+    }
+    if args.full and not args.quick:
+        runs["with VO, to path end"] = drive(tmp / "full", [])
+    print(f"accelerated simulation (lockstep), rover-hil drive --path straight; runs in {tmp}")
+    fig = {}
+    for name, r in runs.items():
+        rtf = r["rover_s"] / r["wall_s"]
+        goal = GOAL_RTF.get(name, GOAL_RTF["with VO"])
+        fig[name] = {**r, "rtf": rtf}
+        print(
+            f"sim RTF {name:22s}: baseline real time 1.0x, ours {rtf:6.2f}x "
+            f"({r['rover_s']:.1f} s rover in {r['wall_s']:.2f} s wall), ratio to goal "
+            f"{goal:g}x: {rtf / goal:5.2f}  [{'ok' if rtf >= goal else 'MISSED'}]  "
+            f"exit {r['exit']}, sensor cycle p50 {r['exec_p50_ms']:.2f} ms"
+        )
+    for name, r in runs.items():
+        print(
+            f"peak RSS {name:21s}: baseline import floor {floor_rss:6.1f} MiB, "
+            f"ours {r['rss_mib']:6.1f} MiB, ratio {r['rss_mib'] / floor_rss:5.2f}"
+        )
+    if args.json:
+        args.json.write_text(json.dumps({"floor_rss_mib": floor_rss, "runs": fig}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
