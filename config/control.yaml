@@ -28,6 +28,8 @@ safety:                 # the supervisor's thresholds (docs/safety.md)
   max_slip_time_s: 5.0
   feedback_timeout_s: 0.5        # wall time to wait for the drives' TPDOs after a SYNC
   lockstep_feedback_timeout_s: 0.05  # the same with the in-process simulator in lockstep (it answers in ~1 ms)
+  lockstep_serial_timeout_s: 0.1 # lockstep: wait this long for the cycle's gyro/inclinometer sample (written before the TPDOs)
+  lockstep_vo_timeout_s: 2.0     # lockstep: wait this long for VO to process every delivered frame (determinism)
   stall_rate_error_rad_s: 0.1    # a drive whose wheel rate stays this far from its target ...
   stall_time_s: 2.0              # ... for this long (and by more than half the target) is stalled
 estimator:              # rover_hil/estimation/estimator.py: complementary filter (docs/control.md)

@@ -148,6 +148,8 @@ class Safety:
     max_slip_time_s: float = num(gt=0)
     feedback_timeout_s: float = num(gt=0)
     lockstep_feedback_timeout_s: float = num(gt=0)
+    lockstep_serial_timeout_s: float = num(gt=0)
+    lockstep_vo_timeout_s: float = num(gt=0)
     stall_rate_error_rad_s: float = num(gt=0)
     stall_time_s: float = num(gt=0)
 

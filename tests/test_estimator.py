@@ -152,3 +152,14 @@ def test_deterministic_and_bad_input_named() -> None:
         est.update(SensorFrame(DT, np.zeros(4), np.zeros(4), float("nan")))
     e = est.update(SensorFrame(DT, np.zeros(4), np.zeros(4)))
     assert {"gyro_missing", "inclinometer_missing"} <= set(e.flags)
+
+
+def test_without_any_vo_dead_reckoning_moves_with_the_wheels() -> None:
+    """No camera at all: the estimate follows the encoders (slip assumed 0), not rest."""
+    est = _est()
+    r = est.rover.wheel.radius_m
+    e = None
+    for _ in range(100):  # 2 s at 0.2 rad/s, straight wheels, no VO ever
+        e = est.update(SensorFrame(DT, np.zeros(4), np.full(4, 0.2), 0.0, 0.0, 0.0, None))
+    assert e.vo_stale
+    assert e.x_m == pytest.approx(2.0 * 0.2 * r, rel=0.15)

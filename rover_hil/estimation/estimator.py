@@ -173,6 +173,7 @@ class Estimator:
         self._since_vo = 0.0  # time since the previous VO increment (good or not)
         # The camera's chain starts at the initial pose: its first increment is from there.
         self._vo_age = 0.0
+        self._vo_seen = False  # no VO increment yet: nothing has measured the body's motion
         self._dr = 0.0
         self._slope: float | None = None
         self._roll = 0.0
@@ -235,6 +236,7 @@ class Estimator:
                 self._v = self._v + a * (d / span - self._v)
                 self._vo_rate = float(vo.dyaw_rad) / span
                 self._vo_age = 0.0
+                self._vo_seen = True
                 self._dr = 0.0
             else:
                 # A bad increment, or the first good one after a gap (its previous frame is
@@ -270,6 +272,11 @@ class Estimator:
             flags.append("standstill")
             self._s = np.zeros(4)
             self._beta = np.zeros(4)
+        elif not self._vo_seen:
+            # Slips stay 0 until VO has measured the body's motion: learnt from a velocity
+            # nobody measured, a spinning-up wheel reads slip 1 and, frozen, holds the dead
+            # reckoning at rest for good (a run without camera never got anywhere).
+            pass
         else:  # new arrays each cycle: the estimates handed out stay unchanged
             self._s = np.asarray(kinematics.slip_ratio(r * wrate, wvx))
             moving = np.hypot(wvx, wvy) >= thr

@@ -213,11 +213,15 @@ class Bridge:
         vo_items: list = []
         if self.vo is not None:
             if self.lockstep:
-                await self.vo.caught_up(timeout)
+                # Deterministic only if every frame is processed before the cycle goes on:
+                # wait long (a host pause is 0.2 s), it costs nothing when VO keeps up.
+                await self.vo.caught_up(safety.lockstep_vo_timeout_s)
             vo_items = self.vo.take()
         for kind, node, detail in self._drain_drive_events():
             sup.drive_event(t, kind, node, detail)
-        sup.sensors(t, gyro_s is not None, incl_s is not None, any(e.ok for _, _, e in vo_items))
+        # Without a camera there is no VO to lose: the supervisor watches it only with one.
+        vo_new = any(e.ok for _, _, e in vo_items) if self.vo is not None else True
+        sup.sensors(t, gyro_s is not None, incl_s is not None, vo_new)
         frame = SensorFrame(
             # Skipped cycles (real-time overruns) are time the estimator must still cover.
             dt_s=self.sensor_period * (k - k_prev if k_prev is not None else 1),
@@ -301,7 +305,9 @@ class Bridge:
         for sensor, attr in ((self.io.gyro, "_gyro_count"), (self.io.inclinometer, "_incl_count")):
             seen = getattr(self, attr)
             if self.lockstep:
-                sample = await sensor.wait_newer(seen, min(timeout, 0.05))
+                sample = await sensor.wait_newer(
+                    seen, self.cfg.control.safety.lockstep_serial_timeout_s
+                )
             else:
                 sample = sensor.latest() if sensor.count > seen else None
             setattr(self, attr, sensor.count)
