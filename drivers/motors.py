@@ -106,7 +106,15 @@ class _Node:
         return f"node {self.id} ({motor} {WHEEL_NAMES[self.wheel]})"
 
 
+# What a drive of ours may send: EMCY, TPDO1-4, SDO response, heartbeat (function codes of
+# the CiA 301 predefined connection set, COB-ID >> 7).
+_FROM_DRIVE = {0x1, 0x3, 0x5, 0x7, 0x9, 0xB, 0xE}
+
+
 class _ErrorListener(can.Listener):
+    """Error frames become bus events; frames nobody on our bus should send (unknown node,
+    unexpected COB-ID) are counted and reported once per COB-ID, never fatal."""
+
     def __init__(self, master: MotorController) -> None:
         self.master = master
 
@@ -114,6 +122,23 @@ class _ErrorListener(can.Listener):
         if msg.is_error_frame:
             kind = "bus_off" if msg.arbitration_id & CAN_ERR_BUSOFF else "bus_error"
             self.master._emit(kind, None, f"error frame 0x{msg.arbitration_id:X} {msg.data.hex()}")
+            return
+        if not msg.is_rx or msg.is_extended_id:
+            if msg.is_extended_id:
+                self.master._malformed("unexpected_cob_id", msg.arbitration_id, "29-bit identifier")
+            return  # our own transmissions (receive_own_messages)
+        cob = msg.arbitration_id
+        func, node = cob >> 7, cob & 0x7F
+        if func in _FROM_DRIVE and node != 0:
+            if node not in self.master.nodes:
+                self.master._malformed("unknown_node", cob, f"from node {node}, not one of ours")
+            elif func == 0x1 and len(msg.data) != 8:
+                # Checked here: canopen's own EMCY consumer raises on it before ours runs.
+                self.master._malformed("short_emcy", cob, f"EMCY has {len(msg.data)} bytes, not 8")
+            elif func == 0xE and len(msg.data) != 1:
+                self.master._malformed("bad_heartbeat", cob, f"heartbeat has {len(msg.data)} bytes")
+        elif cob not in (p.SYNC_COB_ID, p.NMT_COB_ID):
+            self.master._malformed("unexpected_cob_id", cob, "no drive sends this")
 
     def on_error(self, exc: Exception) -> None:
         self.master._emit("bus_error", None, f"receive failed: {exc}")
@@ -159,6 +184,8 @@ class MotorController:
         self._watchdog: asyncio.Task | None = None
         self._connected = False
         self._extra_listeners: list[can.Listener] = []
+        self.frame_errors: dict[str, int] = {}  # malformed / unexpected frames by kind
+        self._malformed_seen: set[tuple[str, int]] = set()
         self._hb_sync_sent = 0.0
         self._last_check = 0.0
         self._hb_timeout_s = d.heartbeat_timeout_ms / 1000.0
@@ -468,7 +495,7 @@ class MotorController:
             return
         n, k, st = entry
         if len(data) < st.size:
-            self._emit("bus_error", n.id, f"{n.name}: TPDO{k + 1} has {len(data)} bytes")
+            self._malformed("short_pdo", can_id, f"{n.name}: TPDO{k + 1} has {len(data)} bytes")
             return
         a, b = st.unpack_from(data)
         now = time.monotonic()
@@ -534,7 +561,7 @@ class MotorController:
     def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
         n = self.nodes.get(can_id - p.EMCY_BASE)
         if n is None or len(data) < 3:
-            return
+            return  # counted by _ErrorListener
         code, reg = struct.unpack_from("<HB", data)
         self._emit(
             "emcy",
@@ -575,6 +602,15 @@ class MotorController:
 
     def _emit(self, kind: str, node_id: int | None, detail: str) -> None:
         self._events.append(DriveEvent(kind, node_id, detail, time.time()))
+
+    def _malformed(self, kind: str, cob_id: int, detail: str) -> None:
+        """Count a frame that should not be there; report each COB-ID's first one."""
+        with self._lock:
+            self.frame_errors[kind] = self.frame_errors.get(kind, 0) + 1
+            first = (kind, cob_id) not in self._malformed_seen
+            self._malformed_seen.add((kind, cob_id))
+        if first:
+            self._emit("malformed_frame", None, f"{kind} 0x{cob_id:03X}: {detail}")
 
     def drain_events(self) -> list[DriveEvent]:
         """Every event since the previous call, oldest first."""

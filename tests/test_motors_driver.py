@@ -231,3 +231,32 @@ def test_wait_feedback_returns_when_every_answer_came_before_the_wait() -> None:
             assert all(fb.fresh.values())
 
     run(body)
+
+
+def test_malformed_and_unexpected_frames_are_counted_not_fatal() -> None:
+    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+        intruder = can.Bus(interface="virtual", channel=mc.bus.channel_info.split()[-1])
+        try:
+            mc.drain_events()
+            for _ in range(3):
+                intruder.send(
+                    can.Message(arbitration_id=0x18A, data=bytes(8), is_extended_id=False)
+                )
+            intruder.send(can.Message(arbitration_id=0x181, data=b"\x01\x02", is_extended_id=False))
+            intruder.send(can.Message(arbitration_id=0x123, data=b"\xff", is_extended_id=False))
+            intruder.send(can.Message(arbitration_id=0x081, data=b"\x10", is_extended_id=False))
+            fb = await cycles(mc, 10)
+        finally:
+            intruder.shutdown()
+        assert all(fb.fresh.values())  # the real drives still stream
+        assert mc.frame_errors == {
+            "unknown_node": 3,
+            "short_pdo": 1,
+            "unexpected_cob_id": 1,
+            "short_emcy": 1,
+        }
+        kinds = [e.kind for e in mc.drain_events()]
+        assert kinds.count("malformed_frame") == 4  # once per COB-ID and kind
+        assert not {"bus_error", "bus_off", "emcy"} & set(kinds)
+
+    run(body)

@@ -194,6 +194,8 @@ class DriveSession:
                     except Exception as e:  # shutting down must not hide the run's outcome
                         log.warning("bus shutdown: %s", e)
         summary = self._summary(result, error, gyro, incl, rec)
+        # Malformed or unexpected CAN frames: counted, reported once per COB-ID, not fatal.
+        summary["can_frame_errors"] = dict(motors.frame_errors) if motors is not None else {}
         rec.write_summary(summary)
         rec.close()
         if error is not None and result is None:
