@@ -17,7 +17,7 @@ from pathlib import Path
 from rover_hil import __version__
 from rover_hil import config as config_mod
 from rover_hil.errors import ConfigError, UsageError
-from rover_hil.faults import help_text, parse_fault
+from rover_hil.faults import help_text, parse_faults
 
 log = logging.getLogger("firmware_sim")
 
@@ -78,12 +78,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    faults = []
-    for spec in args.inject:
-        try:
-            faults.append(parse_fault(spec))
-        except ValueError as e:
-            raise UsageError(str(e)) from None
+    faults = parse_faults(args.inject)
     overrides = list(args.overrides)
     if args.slope is not None:
         if not math.isfinite(args.slope) or abs(args.slope) > 45:

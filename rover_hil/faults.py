@@ -95,6 +95,19 @@ def parse_fault(spec: str) -> FaultSpec:
     return FaultSpec(kind=kind, target=target, start_s=start, duration_s=dur, text=spec)
 
 
+def parse_faults(specs: list[str]) -> list[FaultSpec]:
+    """Every --inject spec of a command line; a malformed one is a usage error (exit 2)."""
+    from rover_hil.errors import UsageError
+
+    out = []
+    for spec in specs:
+        try:
+            out.append(parse_fault(spec))
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+    return out
+
+
 def help_text() -> str:
     """The fault kinds for --help."""
     lines = [

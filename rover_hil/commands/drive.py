@@ -21,7 +21,7 @@ import numpy as np
 from rover_hil import config as config_mod
 from rover_hil.control.paths import load_waypoints, make_path
 from rover_hil.errors import UsageError
-from rover_hil.faults import help_text, parse_fault
+from rover_hil.faults import help_text, parse_faults
 
 log = logging.getLogger(__name__)
 
@@ -146,12 +146,7 @@ def _path(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    faults = []
-    for spec in args.inject:
-        try:
-            faults.append(parse_fault(spec))
-        except ValueError as e:
-            raise UsageError(str(e)) from None
+    faults = parse_faults(args.inject)
     if args.duration is not None and (not math.isfinite(args.duration) or args.duration <= 0):
         raise UsageError(f"--duration {args.duration}: must be > 0 s")
     cfg = config_mod.load(
