@@ -56,3 +56,18 @@ def test_realtime_propagates_step_errors() -> None:
 
     with pytest.raises(RuntimeError, match="boom"):
         asyncio.run(RealtimeScheduler([Loop("x", 0.01, bad)]).run(max_time_s=1.0))
+
+
+def test_a_skip_of_several_deadlines_is_seen_as_that_many_in_a_row() -> None:
+    """The supervisor looks between cycles, when the run of misses has already ended: the
+    peak since its last look must still show it."""
+
+    async def stall(k: int, t: float) -> None:
+        if k == 1:
+            await asyncio.sleep(0.095)  # past four more deadlines of a 20 ms loop
+
+    loop = Loop("control", 0.02, stall)
+    asyncio.run(RealtimeScheduler([loop]).run(max_time_s=0.2))
+    assert loop.stats.consecutive_overruns == 0  # over by the end
+    assert loop.stats.take_peak() >= 4
+    assert loop.stats.take_peak() == 0  # taken

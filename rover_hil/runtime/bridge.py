@@ -250,7 +250,7 @@ class Bridge:
         if self.truth is not None:
             self._record_truth(t)
         if self._control_loop is not None:
-            sup.control_overruns(self._control_loop.stats.consecutive_overruns)
+            sup.control_overruns(self._control_loop.stats.take_peak())
         if sup.stop is not None:
             raise StopRun
         if self.duration_s is not None and t >= self.duration_s:

@@ -36,6 +36,14 @@ class LoopStats:
     exec_ms: list[float] = field(default_factory=list)
     overruns: int = 0  # deadlines skipped because the loop was a whole period late
     consecutive_overruns: int = 0
+    # Longest run of deadlines missed in a row since the supervisor last looked: a skip of
+    # several at once is such a run, and it is over (reset) by the time the loop runs again.
+    peak_consecutive: int = 0
+
+    def take_peak(self) -> int:
+        peak, self.peak_consecutive = self.peak_consecutive, 0
+        return peak
+
     cycles: int = 0
 
     def record(self, lateness_s: float, exec_s: float) -> None:
@@ -135,6 +143,9 @@ class RealtimeScheduler:
                 missed = int(lateness // loop.period_s) + 1
                 loop.stats.overruns += missed
                 loop.stats.consecutive_overruns += missed
+                loop.stats.peak_consecutive = max(
+                    loop.stats.peak_consecutive, loop.stats.consecutive_overruns
+                )
                 k += missed
                 continue
             loop.stats.consecutive_overruns = 0
