@@ -67,10 +67,17 @@ class VOWorker:
     frame by frame, and hands the increments to the sensor loop."""
 
     def __init__(
-        self, camera: Any, mm_per_px: float, on_frame: Callable[[Any], None] | None = None
+        self,
+        camera: Any,
+        mm_per_px: float,
+        on_frame: Callable[[Any], None] | None = None,
+        shape: tuple[int, int] | None = None,
     ) -> None:
         self.camera = camera
         self.on_frame = on_frame
+        self.shape = shape  # (height, width) frames must have; None: any
+        self.bad_frames = 0
+        self.bad_frame_reasons: dict[str, int] = {}
         self.mm_per_px = mm_per_px
         self.results: list[tuple[float, float, VOEstimate]] = []  # (frame time, span, estimate)
         self.processed_seq = -1
@@ -89,6 +96,18 @@ class VOWorker:
             frame = await self.camera.wait_newer(self.processed_seq, 0.5)
             if frame is None:
                 continue
+            bad = self._check(frame.image)
+            if bad:
+                # Counted and skipped; the next good frame restarts the chain (VO goes
+                # stale meanwhile and the supervisor's VO rows decide).
+                self.bad_frames += 1
+                self.bad_frame_reasons[bad] = self.bad_frame_reasons.get(bad, 0) + 1
+                if self.bad_frames == 1:
+                    log.warning("camera frame %d rejected: %s", frame.seq, bad)
+                self._prev = None
+                self.processed_seq = frame.seq
+                self._progress.set()
+                continue
             if self.on_frame is not None:
                 self.on_frame(frame)
             if self._prev is not None:
@@ -104,6 +123,18 @@ class VOWorker:
             self._prev = frame
             self.processed_seq = frame.seq
             self._progress.set()
+
+    def _check(self, image: Any) -> str:
+        """Why a frame cannot be used ('' if it can): wrong type, size or channels."""
+        if not isinstance(image, np.ndarray):
+            return f"not an image ({type(image).__name__})"
+        if image.dtype != np.uint8:
+            return f"pixel type {image.dtype}, not uint8"
+        if image.ndim != 2:
+            return f"{image.ndim} dimensions, not a grey image"
+        if self.shape is not None and image.shape != self.shape:
+            return f"size {image.shape[1]}x{image.shape[0]}, not {self.shape[1]}x{self.shape[0]}"
+        return ""
 
     async def caught_up(self, timeout_s: float) -> None:
         """Lockstep only: wait until every frame the camera has delivered is processed."""
@@ -188,7 +219,12 @@ class Bridge:
             def on_frame(frame: Any) -> None:  # the recorder keeps 1 in camera_every_n
                 rec.log_image("/camera/image", frame.timestamp_s, frame.image)
 
-        self.vo = VOWorker(io.camera, cfg.sensors.camera.mm_per_px, on_frame) if io.camera else None
+        cam = cfg.sensors.camera
+        self.vo = (
+            VOWorker(io.camera, cam.mm_per_px, on_frame, shape=(cam.height_px, cam.width_px))
+            if io.camera
+            else None
+        )
         self.est: Estimate | None = None
         self.result = RunResult("running", None, 0.0)
         self._gyro_count = 0
@@ -447,6 +483,8 @@ class Bridge:
             self.result.vo_stats = {
                 "frames": len(self.vo.exec_ms),
                 "rejected": self.vo.rejected,
+                "bad_frames": self.vo.bad_frames,
+                "bad_frame_reasons": dict(self.vo.bad_frame_reasons),
                 "exec_ms_p50": round(float(np.percentile(ex, 50)), 3),
                 "exec_ms_p99": round(float(np.percentile(ex, 99)), 3),
             }
