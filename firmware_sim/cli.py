@@ -88,6 +88,10 @@ def _run(args: argparse.Namespace) -> int:
         overrides.append(f"sim.seed={args.seed}")
     cfg = config_mod.load(args.config, bus=args.bus, sim_soil=args.soil, overrides=overrides)
 
+    if args.link_dir is None and not cfg.bus.sim_link_dir:
+        raise UsageError(f"bus profile {cfg.bus.name} has no sim_link_dir: give --link-dir DIR")
+    link_dir = Path(args.link_dir or cfg.bus.sim_link_dir)
+
     from drivers.can_bus import open_bus
     from firmware_sim.camera import FrameServer
     from firmware_sim.simulator import SimRig
@@ -98,9 +102,6 @@ def _run(args: argparse.Namespace) -> int:
         raise UsageError(
             f"bus {cfg.bus.name}: cannot open {cfg.bus.interface} {cfg.bus.channel}: {e}"
         ) from None
-    if args.link_dir is None and not cfg.bus.sim_link_dir:
-        raise UsageError(f"bus profile {cfg.bus.name} has no sim_link_dir: give --link-dir DIR")
-    link_dir = Path(args.link_dir or cfg.bus.sim_link_dir)
     try:
         link_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
