@@ -112,3 +112,15 @@ def test_missing_or_corrupt_run_dir_is_one_line_exit_2(tmp_path: Path) -> None:
         assert p.returncode == 2
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("rover-hil: error:"), p.stderr
+
+
+def test_report_on_a_real_run_directory_writes_every_plot(tmp_path) -> None:
+    """A run of the real bridge on the built-in simulator, then its report."""
+    from rover_hil.cli import main as cli_main
+
+    run_dir = tmp_path / "run"
+    assert cli_main(["drive", "--duration", "3", "--out", str(run_dir), "--json"]) == 0
+    out = tmp_path / "report"
+    assert cli_main(["report", str(run_dir), "--out", str(out)]) == 0
+    for name in ("trajectory.png", "errors.png", "slips.png", "wheels.png", "timing.png"):
+        assert (out / name).stat().st_size > 10_000, name

@@ -489,8 +489,16 @@ class Bridge:
                 "exec_ms_p99": round(float(np.percentile(ex, 99)), 3),
             }
         if self.rec is not None:
+            # Per-cycle samples are written after the run, not from inside the loops.
             for name, lp in (("sensor", self._sensor_loop), ("control", self._control_loop)):
-                self.rec.log("/loops/timing", self._t, {"loop": name, **lp.stats.summary()})
+                st = lp.stats
+                for t, late, ex in zip(st.times_s, st.lateness_ms, st.exec_ms, strict=True):
+                    self.rec.log(
+                        "/loops/timing",
+                        t,
+                        {"loop": name, "lateness_ms": late, "exec_ms": ex, "overruns": st.overruns},
+                    )
+                self.rec.log("/loops/summary", self._t, {"loop": name, **st.summary()})
         return self.result
 
 

@@ -34,6 +34,7 @@ class LoopStats:
     period_s: float
     lateness_ms: list[float] = field(default_factory=list)
     exec_ms: list[float] = field(default_factory=list)
+    times_s: list[float] = field(default_factory=list)  # run time of each recorded cycle
     overruns: int = 0  # deadlines skipped because the loop was a whole period late
     consecutive_overruns: int = 0
     # Longest run of deadlines missed in a row since the supervisor last looked: a skip of
@@ -46,8 +47,9 @@ class LoopStats:
 
     cycles: int = 0
 
-    def record(self, lateness_s: float, exec_s: float) -> None:
+    def record(self, lateness_s: float, exec_s: float, t_s: float = math.nan) -> None:
         self.cycles += 1
+        self.times_s.append(t_s)
         self.lateness_ms.append(lateness_s * 1e3)
         self.exec_ms.append(exec_s * 1e3)
 
@@ -106,7 +108,7 @@ class LockstepScheduler:
                 self.now_s = t
                 w0 = time.perf_counter()
                 await loop.step(ks[i], t)
-                loop.stats.record(0.0, time.perf_counter() - w0)
+                loop.stats.record(0.0, time.perf_counter() - w0, t)
                 ks[i] += 1
         except StopRun:
             return
@@ -150,7 +152,7 @@ class RealtimeScheduler:
                 continue
             loop.stats.consecutive_overruns = 0
             await loop.step(k, k * loop.period_s)
-            loop.stats.record(lateness, self.clock() - woke)
+            loop.stats.record(lateness, self.clock() - woke, k * loop.period_s)
             k += 1
 
     async def run(self, max_time_s: float = math.inf) -> None:
