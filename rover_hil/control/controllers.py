@@ -89,6 +89,23 @@ class _Base:
     def reset(self) -> None:
         self._prev = None
 
+    def _maneuver(
+        self, est: Estimate, theta_d: np.ndarray, rates: np.ndarray, speed: float, beta: np.ndarray
+    ) -> fb.Maneuver:
+        """Eqs 19-26 for this rover: steering and slip-compensated wheel rates."""
+        return fb.maneuver(
+            self.cfg.rover.geometry,
+            self.cfg.rover.wheel.radius_m,
+            est.yaw_rad,
+            theta_d,
+            rates,
+            speed,
+            beta,
+            self._previous(est),
+            slip_ratio=np.asarray(est.wheel_slip_ratio, float),
+            s_ref=self.cfg.control.reference.slip_ratio,
+        )
+
     def _previous(self, est: Estimate) -> np.ndarray:
         # First call: the drives are where the encoders say they are.
         return self._prev if self._prev is not None else np.asarray(est.steering_rad, float)
@@ -156,18 +173,7 @@ class FeedbackController(_Base):
         rates = fb.per_wheel(rf, rr)
         theta_d = fb.desired_heading(est.yaw_rad, rates, dt_s)
         beta = np.asarray(est.wheel_slip_angle, float)
-        m = fb.maneuver(
-            self.cfg.rover.geometry,
-            self.cfg.rover.wheel.radius_m,
-            est.yaw_rad,
-            theta_d,
-            rates,
-            c.reference.speed_m_s,
-            beta,
-            self._previous(est),
-            slip_ratio=np.asarray(est.wheel_slip_ratio, float),
-            s_ref=c.reference.slip_ratio,
-        )
+        m = self._maneuver(est, theta_d, rates, c.reference.speed_m_s, beta)
         info = {
             **_err_info(errs),
             "theta_d_dot_rad_s": {"front": rf, "rear": rr},
@@ -343,18 +349,7 @@ class MergedController(_Base):
         )
         rates = fb.per_wheel(rf, rr)
         theta_d = fb.desired_heading(est.yaw_rad, rates, dt_s)
-        m = fb.maneuver(
-            self.cfg.rover.geometry,
-            self.cfg.rover.wheel.radius_m,
-            est.yaw_rad,
-            theta_d,
-            rates,
-            vd,
-            beta,
-            self._previous(est),
-            slip_ratio=np.asarray(est.wheel_slip_ratio, float),
-            s_ref=c.reference.slip_ratio,
-        )
+        m = self._maneuver(est, theta_d, rates, vd, beta)
         info = {
             **_err_info(errs),
             "theta_d_dot_rad_s": {"front": rf, "rear": rr},
