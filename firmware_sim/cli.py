@@ -16,6 +16,7 @@ from pathlib import Path
 
 from rover_hil import __version__
 from rover_hil import config as config_mod
+from rover_hil.commands import slope_override
 from rover_hil.errors import ConfigError, UsageError
 from rover_hil.faults import help_text, parse_faults
 
@@ -81,9 +82,7 @@ def _run(args: argparse.Namespace) -> int:
     faults = parse_faults(args.inject)
     overrides = list(args.overrides)
     if args.slope is not None:
-        if not math.isfinite(args.slope) or abs(args.slope) > 45:
-            raise UsageError(f"--slope {args.slope}: must be within -45..45 deg")
-        overrides.append(f"sim.plant.slope_deg={args.slope}")
+        overrides.append(slope_override(args.slope))
     if args.seed is not None:
         overrides.append(f"sim.seed={args.seed}")
     cfg = config_mod.load(args.config, bus=args.bus, sim_soil=args.soil, overrides=overrides)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from rover_hil import config as config_mod
+from rover_hil.commands import slope_override
 from rover_hil.control.paths import load_waypoints, make_path
 from rover_hil.errors import UsageError
 from rover_hil.faults import help_text, parse_faults
@@ -107,9 +108,7 @@ def register(sub: Any) -> None:
 def _overrides(args: argparse.Namespace) -> list[str]:
     out = list(args.overrides)
     if args.slope is not None:
-        if not math.isfinite(args.slope) or abs(args.slope) > 45:
-            raise UsageError(f"--slope {args.slope}: must be within -45..45 deg")
-        out.append(f"sim.plant.slope_deg={args.slope}")
+        out.append(slope_override(args.slope))
     if args.speed is not None:
         if not math.isfinite(args.speed) or args.speed <= 0:
             raise UsageError(f"--speed {args.speed}: must be > 0 m/s")

@@ -53,7 +53,7 @@ class RunResult:
     exit_reason: str
     stop: Stop | None
     duration_s: float
-    estimates: list[tuple[float, Estimate]] = field(default_factory=list)
+    last_estimate: Estimate | None = None  # only the last is needed: the run keeps no history
     errors: list[tuple[float, float, float]] = field(default_factory=list)  # t, le, theta_e
     truth_errors: list[tuple[float, float, float]] = field(default_factory=list)
     final_truth: dict | None = None
@@ -276,7 +276,7 @@ class Bridge:
         pp = self.path.closest(est.x_m, est.y_m)
         theta_e = _wrap(est.yaw_rad - pp.tangent_rad)
         self.result.errors.append((t, pp.lateral_error_m, theta_e))
-        self.result.estimates.append((t, est))
+        self.result.last_estimate = est
         sup.estimate(t, pp.lateral_error_m, list(est.wheel_slip_ratio))
         if self._last_cmd is not None:
             sup.tracking(t, _list(self._last_cmd.wheel_rate_rad_s), _list(fb.wheel_rate_rad_s))

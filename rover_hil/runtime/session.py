@@ -252,29 +252,16 @@ class DriveSession:
         s["ground_truth"] = truth
         s.update(error_figures(result.truth_errors if truth else result.errors))
         s["estimated"] = error_figures(result.errors)
+        est = result.last_estimate
         if truth and result.final_truth:
             ft = result.final_truth
-            s["final_pose"] = {
-                "x": round(ft["x_m"], 5),
-                "y": round(ft["y_m"], 5),
-                "yaw_deg": round(math.degrees(ft["yaw_rad"]), 4),
-            }
-        elif result.estimates:
-            e = result.estimates[-1][1]
-            s["final_pose"] = {
-                "x": round(e.x_m, 5),
-                "y": round(e.y_m, 5),
-                "yaw_deg": round(math.degrees(e.yaw_rad), 4),
-            }
+            s["final_pose"] = _pose(ft["x_m"], ft["y_m"], ft["yaw_rad"])
+        elif est is not None:
+            s["final_pose"] = _pose(est.x_m, est.y_m, est.yaw_rad)
         else:
             s["final_pose"] = None
-        if result.estimates:
-            e = result.estimates[-1][1]
-            s["final_estimate"] = {
-                "x": round(e.x_m, 5),
-                "y": round(e.y_m, 5),
-                "yaw_deg": round(math.degrees(e.yaw_rad), 4),
-            }
+        if est is not None:
+            s["final_estimate"] = _pose(est.x_m, est.y_m, est.yaw_rad)
         s["loops"] = result.loops
         s["faults"] = [f.text for f in self.faults]
         s["exit_reason"] = result.exit_reason
@@ -291,6 +278,10 @@ class DriveSession:
             "error": getattr(rec, "error", None),
         }
         return _finite(s)
+
+
+def _pose(x: float, y: float, yaw: float) -> dict:
+    return {"x": round(x, 5), "y": round(y, 5), "yaw_deg": round(math.degrees(yaw), 4)}
 
 
 def _finite(obj: Any) -> Any:
