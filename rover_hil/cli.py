@@ -59,12 +59,24 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
         importlib.import_module(f"rover_hil.commands.{name}").register(sub)
+    # `--set` is also taken after the command (`rover-hil drive --set k=v`), where users
+    # type it; both places add up, in order.
+    for cmd in sub.choices.values():
+        cmd.add_argument(
+            "--set",
+            dest="sub_overrides",
+            action="append",
+            default=[],
+            metavar="KEY.PATH=VALUE",
+            help="override one configuration value (as `rover-hil --set`); repeatable",
+        )
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.overrides = [*args.overrides, *getattr(args, "sub_overrides", [])]
     logging.basicConfig(
         level=getattr(logging, args.log_level.upper()),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
