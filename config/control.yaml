@@ -35,8 +35,8 @@ safety:                 # the supervisor's thresholds (docs/safety.md)
 estimator:              # rover_hil/estimation/estimator.py: complementary filter (docs/control.md)
   velocity_time_constant_s: 0.5   # VO body velocity low-pass; VO moves ~0.7 mm/frame at 20 mm/s
   slope_time_constant_s: 0.5      # inclinometer slope low-pass
-  yaw_correction_gain: 0.02       # share of the (fused - VO-integrated) yaw gap applied per VO frame
-  bias_time_constant_s: 20.0      # gyro bias loop (I part of the yaw filter) time constant
+  yaw_correction_gain: 0.2        # share of the (fused - VO-integrated) yaw gap applied per VO frame (why: docs/control.md, "Estimator")
+  bias_time_constant_s: 10.0      # gyro bias loop (I part of the yaw filter) time constant
   vo_timeout_s: 0.2               # no good VO increment for longer: encoders+gyro, vo_stale
   vo_min_confidence: 0.3          # VO increments below this confidence are ignored
   standstill_speed_m_s: 0.002     # below this (body and every wheel) slips are defined 0
@@ -44,6 +44,8 @@ feedforward:
   replan_step_deg: 0.25           # slope estimate quantised before planning (a plan ~tens of ms)
 merged:
   correction_time_constant_s: 0.3 # low-pass of (measured - predicted) wheel slip angle (docs/control.md, "Measured")
+  heading_integral_gain: 0.1      # [1/s^2] integral of theta_e on both pairs' turning rate (docs/control.md, "Merged")
+  heading_integral_limit_rad_s: 0.01  # anti-windup: the integral's share of the turning rate at most [rad/s]
 telemetry:              # run directory recording (rover_hil/telemetry, docs/telemetry.md)
   queue_size: 20000     # messages buffered for the writer thread (~10 s of a 50 Hz run); full: dropped, counted
   flush_interval_s: 0.5 # MCAP chunk closed and files flushed this often: data older is crash-safe

@@ -175,6 +175,8 @@ class FeedForwardTuning:
 @dataclass(frozen=True)
 class MergedTuning:
     correction_time_constant_s: float = num(gt=0)  # low-pass of the model's slip error
+    heading_integral_gain: float = num(ge=0)  # [1/s^2] I action on theta_e, both pairs
+    heading_integral_limit_rad_s: float = num(ge=0)  # |I contribution| at most [rad/s]
 
 
 @dataclass(frozen=True)

@@ -172,6 +172,21 @@ def test_feedforward_follows_arc_curvature_in_open_loop() -> None:
     assert cmd.steering_rad[0] == pytest.approx(math.atan2(vy, vx), rel=1e-9)
 
 
+def test_feedback_follows_the_tangent_turning_on_an_arc() -> None:
+    """On the arc, at zero errors, both pairs turn at vd kappa, the twist whose radius is the
+    path's, even when slip makes the measured v0 smaller than vd (no lag to build up)."""
+    arc = ArcPath(2.0, 1.0, left=True)
+    c = C.make_controller("feedback", CFG)
+    cmd = c.update(est(x=0.0, slope_deg=0.0, v=0.6 * VD, rate=0.6 * VD / 2.0), arc, DT)
+    rates = cmd.info["theta_d_dot_rad_s"]
+    assert rates["front"] == pytest.approx(VD / 2.0, rel=1e-9)
+    assert rates["rear"] == pytest.approx(VD / 2.0, rel=1e-9)
+    assert cmd.steering_rad[0] > 0 and cmd.steering_rad[1] < 0
+    # On the straight path nothing is added: the paper's eqs 15-16 alone.
+    s = C.make_controller("feedback", CFG).update(est(), PATH, DT)
+    assert s.info["theta_d_dot_rad_s"] == {"front": 0.0, "rear": 0.0}
+
+
 def test_merged_starts_from_the_model_and_learns_the_model_error() -> None:
     pl = Planner()
     c = C.make_controller("merged", CFG, planner=pl)
@@ -188,6 +203,30 @@ def test_merged_starts_from_the_model_and_learns_the_model_error() -> None:
     # Untrusted estimates (VO stale) leave the learnt correction untouched.
     held = c.update(est(beta=np.zeros(4), flags=("vo_stale",)), PATH, DT)
     assert held.info["beta_model_error_rad"] == cmd.info["beta_model_error_rad"]
+
+
+def test_merged_integrates_a_standing_heading_error_within_its_limit() -> None:
+    m = CFG.control.merged
+    c = C.make_controller("merged", CFG, planner=Planner(steer=(0, 0, 0, 0)))
+    yaw = 0.005  # rover heading 0.005 rad left of the path, on the path
+    first = c.update(est(yaw=yaw), PATH, DT)
+    assert first.info["heading_integral_rad_s"] == pytest.approx(
+        -m.heading_integral_gain * yaw * DT
+    )
+    for _ in range(50):
+        cmd = c.update(est(yaw=yaw), PATH, DT)
+    # Still growing linearly (51 periods), turning the rover right, harder than P alone.
+    i51 = cmd.info["heading_integral_rad_s"]
+    assert i51 == pytest.approx(-m.heading_integral_gain * yaw * 51 * DT, rel=1e-9)
+    assert cmd.info["theta_d_dot_rad_s"]["front"] < first.info["theta_d_dot_rad_s"]["front"] < 0
+    # Untrusted estimates do not integrate; the anti-windup limit bounds it; reset clears it.
+    held = c.update(est(yaw=yaw, flags=("vo_stale",)), PATH, DT)
+    assert held.info["heading_integral_rad_s"] == i51
+    for _ in range(500):
+        cmd = c.update(est(yaw=0.5), PATH, DT)
+    assert cmd.info["heading_integral_rad_s"] == pytest.approx(-m.heading_integral_limit_rad_s)
+    c.reset()
+    assert c.update(est(yaw=0.0), PATH, DT).info["heading_integral_rad_s"] == 0.0
 
 
 def test_merged_acts_on_path_error_from_standstill() -> None:

@@ -74,6 +74,22 @@ def test_feedback_on_10_deg_ends_on_the_path(runs) -> None:
     assert s["loops"]["control"]["period_ms"] == pytest.approx(200.0)
 
 
+def test_same_seed_same_result_on_the_simulated_clock(runs) -> None:
+    """Two runs with the same seed (camera and VO in the loop) agree to the last bit: the
+    estimate in every sensor cycle, the truth and every command."""
+    a, b = (runs(f"repeat-{i}", "--duration", "8", "--seed", "3") for i in (1, 2))
+    for key in ("distance_error_m", "orientation_error_deg", "estimated", "final_pose"):
+        assert a[key] == b[key], key
+    ra, rb = read_run(a["_dir"]), read_run(b["_dir"])
+    for topic in ("/rover/pose", "/rover/ground_truth", "/vo", "/wheels/targets"):
+        ma, mb = ra.topic(topic).messages, rb.topic(topic).messages
+        assert len(ma) == len(mb) > 0, topic
+        assert ma == mb, topic
+    assert a["exit_reason"] == "duration" and a["duration_s"] == pytest.approx(8.0)
+    c = runs("repeat-other-seed", "--duration", "8", "--seed", "4")
+    assert c["estimated"] != a["estimated"]  # the seed does reach the sensors
+
+
 def test_no_control_slides_downhill(runs) -> None:
     s = runs("none", "--mode", "none", "--slope", "10")
     assert s["exit_reason"] == "path_end"
@@ -89,31 +105,51 @@ def test_merged_beats_both_when_the_model_is_right(runs) -> None:
     assert rms["merged"] < rms["feedback"] and rms["merged"] < rms["feedforward"], rms
 
 
-def test_merged_with_a_soil_mismatch(runs) -> None:
-    """The controller believes 'toyoura'; the simulated sand is 'toyoura-dense'. Measured
-    (docs/control.md): merged beats feed-forward by two orders of magnitude and ties with
-    feedback, both at the estimator's error floor; it does not beat feedback here."""
-    res = {
-        m: runs(f"mm-{m}", "--mode", m, "--slope", "10", "--sim-soil", "toyoura-dense")
-        for m in ("feedforward", "feedback", "merged")
-    }
-    for s in res.values():
-        assert s["exit_reason"] == "path_end" and s["sim_soil"] == "toyoura-dense"
-    rms = {m: s["distance_error_m"]["rms"] for m, s in res.items()}
+def _abs_figures(s: dict) -> tuple[float, float, float, float]:
+    """The paper's four error figures (Table 6), absolute: distance rms, final, orientation
+    rms, final (ground truth)."""
+    d, o = s["distance_error_m"], s["orientation_error_deg"]
+    return abs(d["rms"]), abs(d["final"]), abs(o["rms"]), abs(o["final"])
+
+
+def test_merged_beats_both_with_a_soil_mismatch(runs) -> None:
+    """The controller believes 'toyoura'; the simulated sand is 'toyoura-dense'. At 10 deg
+    the feedback and merged errors are a fraction of a millimetre, the size of the visual
+    odometry's drift, which changes with the sand texture: like the paper (Table 6, four
+    runs each) the figures are the mean of four seeds (sensor noise and sand texture)."""
+    mm = ("--slope", "10", "--sim-soil", "toyoura-dense")
+    ff = runs("mm-feedforward", "--mode", "feedforward", *mm)
+    assert ff["exit_reason"] == "path_end" and ff["sim_soil"] == "toyoura-dense"
     # Feed-forward alone follows the wrong model and drifts uphill (the paper's model error).
-    assert res["feedforward"]["final_pose"]["y"] > 0.05
-    assert rms["feedforward"] > 20 * rms["merged"], rms
-    # Within 1 mm of feedback: the visual odometry's truth-minus-estimate offset.
-    assert rms["merged"] < rms["feedback"] + 0.001, rms
+    assert ff["final_pose"]["y"] > 0.05
+    mean = {}
+    for mode in ("feedback", "merged"):
+        figs = []
+        for seed in range(4):
+            s = runs(
+                f"mm-{mode}-{seed}",
+                *("--mode", mode, "--seed", str(seed), *mm),
+                *("--set", f"sim.camera.texture_seed={seed}"),
+            )
+            assert s["exit_reason"] == "path_end" and s["sim_soil"] == "toyoura-dense"
+            figs.append(_abs_figures(s))
+        mean[mode] = [sum(col) / len(col) for col in zip(*figs, strict=True)]
+    assert mean["merged"][0] < mean["feedback"][0], mean  # distance rms (the issue's figure)
+    assert mean["merged"][0] < 0.05 * abs(ff["distance_error_m"]["rms"]), mean
+    # And the other three (measured, docs/control.md: 0.18 / 0.34 mm final, 0.14 / 0.16 deg
+    # rms, 0.13 / 0.17 deg final, merged / feedback).
+    for k, name in enumerate(("distance rms", "distance final", "orientation rms", "final")):
+        assert mean["merged"][k] < mean["feedback"][k], (name, mean)
 
 
 def test_arc_and_waypoint_paths_are_followed(runs, tmp_path: Path) -> None:
     arc = runs("arc", "--path", "arc", "--radius", "1.5", "--length", "0.4", "--slope", "5")
     assert arc["exit_reason"] == "path_end" and arc["path"] == "arc"
-    # Eq 15 has no curvature term: feedback lags outward on an arc (measured 20 mm at the
-    # end of this one); merged adds the curvature feed-forward and stays within a few mm.
-    assert arc["distance_error_m"]["rms"] < 0.02
-    assert abs(arc["distance_error_m"]["final"]) < 0.03
+    # Both pairs turn with the path (vd kappa, docs/control.md): measured 0.5 mm rms and
+    # 0.6 mm at the end; without that term eq 15 lagged 20 mm outward by the end.
+    assert arc["distance_error_m"]["rms"] < 0.003
+    assert abs(arc["distance_error_m"]["final"]) < 0.005
+    assert math.radians(arc["final_pose"]["yaw_deg"]) == pytest.approx(0.4 / 1.5, abs=0.01)
     arc_m = runs(
         "arc-merged",
         "--mode",
@@ -139,16 +175,6 @@ def test_arc_and_waypoint_paths_are_followed(runs, tmp_path: Path) -> None:
     assert s["distance_error_m"]["rms"] < 0.01
     assert abs(s["distance_error_m"]["final"]) < 0.02
     assert s["final_pose"]["x"] == pytest.approx(0.4, abs=0.01)
-
-
-def test_same_seed_same_result(tmp_path: Path) -> None:
-    a = drive(tmp_path / "a", "--duration", "3", "--seed", "7")
-    b = drive(tmp_path / "b", "--duration", "3", "--seed", "7")
-    c = drive(tmp_path / "c", "--duration", "3", "--seed", "8")
-    for key in ("distance_error_m", "orientation_error_deg", "estimated", "final_pose"):
-        assert a[key] == b[key]
-    assert a["exit_reason"] == "duration" and a["duration_s"] == pytest.approx(3.0)
-    assert a["estimated"] != c["estimated"]  # the seed reaches the sensor noise
 
 
 def test_run_directory_holds_every_file(runs) -> None:
@@ -177,6 +203,9 @@ def test_run_directory_holds_every_file(runs) -> None:
         (["--bus", "moon"], "config/bus/moon.yaml: file not found"),
         (["--soil", "clay"], "config/soil/clay.yaml: file not found"),
         (["--duration", "0"], "--duration 0.0: must be > 0 s"),
+        # --set after the command is the same option as before it.
+        (["--set", "moon.x=1"], "--set moon.x=1: unknown section 'moon'"),
+        (["--set", "control.merged.heading_integral_gain=-1"], "heading_integral_gain"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args: list[str], message: str, tmp_path: Path) -> None:

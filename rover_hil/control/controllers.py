@@ -158,7 +158,8 @@ class NoControl(_Base):
 # --------------------------------------------------------------------------- feedback
 class FeedbackController(_Base):
     """Eqs 15-26 as in the paper, with the measured speed v0 in eqs 15-16 and the measured
-    wheel slip angles / slip ratios in eqs 22 and 26."""
+    wheel slip angles / slip ratios in eqs 22 and 26; on a curved path both pairs' turning
+    rates also carry the path's turning rate vd kappa (zero on the paper's straight path)."""
 
     mode = "feedback"
 
@@ -168,8 +169,20 @@ class FeedbackController(_Base):
         if errs.point.at_end:
             return self._stop(est, dt_s, errs)
         c = self.cfg.control
-        rf = fb.front_pair_rate(c.gains, errs.v0, errs.le, errs.theta_e, errs.theta_e_dot)
-        rr = fb.rear_pair_rate(c.gains, errs.v0, est.beta0_rad, errs.theta_e, errs.theta_e_dot)
+        # Eqs 15-16 are written for a straight path; on a curved one both pairs' twists must
+        # also turn with the path or le and theta_e settle off zero (measured without this
+        # term: 20 mm at the end of a 0.4 m arc of radius 1.5 m). The steering of eqs 19-22
+        # is the geometry of a twist with CG speed vd, so the twist whose radius is the
+        # path's turns at vd kappa (with v0 kappa instead the rover, whose v0 is vd less the
+        # slip, turns on a wider circle: measured 8.8 mm off at that arc's end). Zero on a
+        # straight path, so the paper's law is unchanged there.
+        kappa_rate = c.reference.speed_m_s * errs.point.curvature_1_m
+        rf = kappa_rate + fb.front_pair_rate(
+            c.gains, errs.v0, errs.le, errs.theta_e, errs.theta_e_dot
+        )
+        rr = kappa_rate + fb.rear_pair_rate(
+            c.gains, errs.v0, est.beta0_rad, errs.theta_e, errs.theta_e_dot
+        )
         rates = fb.per_wheel(rf, rr)
         theta_d = fb.desired_heading(est.yaw_rad, rates, dt_s)
         beta = np.asarray(est.wheel_slip_angle, float)
@@ -322,10 +335,12 @@ class MergedController(_Base):
         super().__init__(cfg)
         self._plans = _PlanCache(cfg, soil, planner)
         self._corr = np.zeros(4)
+        self._heading_i = 0.0  # integral of theta_e [rad s] while trusted
 
     def reset(self) -> None:
         super().reset()
         self._corr = np.zeros(4)
+        self._heading_i = 0.0
 
     def update(self, est: Estimate, path: Path, dt_s: float) -> WheelCommand:
         dt_s = _check_dt(dt_s)
@@ -342,7 +357,14 @@ class MergedController(_Base):
             a = dt_s / (c.merged.correction_time_constant_s + dt_s)
             self._corr = self._corr + a * (beta_meas - beta_pred - self._corr)
         beta = beta_pred + self._corr
-        kappa_rate = vd * errs.point.curvature_1_m
+        # Integral of theta_e on both pairs: the sand's yaw moment the slip model misses
+        # otherwise holds a standing heading error against eqs 15-16's P terms.
+        ki, lim = c.merged.heading_integral_gain, c.merged.heading_integral_limit_rad_s
+        if trusted and ki > 0:
+            self._heading_i += errs.theta_e * dt_s
+            self._heading_i = max(-lim / ki, min(lim / ki, self._heading_i))
+        i_rate = -ki * self._heading_i
+        kappa_rate = vd * errs.point.curvature_1_m + i_rate
         rf = kappa_rate + fb.front_pair_rate(c.gains, vd, errs.le, errs.theta_e, errs.theta_e_dot)
         rr = kappa_rate + fb.rear_pair_rate(
             c.gains, vd, est.beta0_rad, errs.theta_e, errs.theta_e_dot
@@ -356,6 +378,7 @@ class MergedController(_Base):
             "theta_d_rad": _floats(theta_d),
             "beta_used_rad": _floats(beta),
             "beta_model_error_rad": _floats(self._corr),
+            "heading_integral_rad_s": i_rate,
             "correction_updated": trusted,
             "slip_factor": _floats(m.slip_factor),
             "feedforward": _plan_info(plan),
