@@ -15,6 +15,7 @@ drive_mode: 3                       # 0x6060 of drive motors: 3 profile velocity
 steer_mode: 8                       # 0x6060 of steering motors: 8 cyclic synchronous position
 drive_profile_accel_rad_s2: 10.0    # 0x6083 / 0x6084 profile acceleration / deceleration, wheel side [rad/s^2]
 quick_stop_decel_rad_s2: 20.0       # 0x6085 quick stop deceleration, wheel side [rad/s^2]
+quick_stop_option_code: 2           # 0x605A: 2 quick-stop ramp, then SWITCH ON DISABLED (a stale 'enable operation' cannot restart a wheel); 6 ramp and stay in QUICK STOP ACTIVE
 state_timeout_s: 1.0                # CiA 402 state change must show in 0x6041 within this [s]
 bench:                              # rover-hil bench (docs/bench.md): test signals and pass limits
   enable_max_s: 0.5                 # enable operation shows in 0x6041 within this [s]

@@ -272,6 +272,7 @@ class MotorController:
             raise DriveError(f"{n.name}: 0x6061 shows mode {shown}, 0x6060 was set to {mode}")
         qs = int(u.rad_s2_to_counts_s2(d.quick_stop_decel_rad_s2))
         w(n, p.QUICK_STOP_DECEL, 0, qs, "quick stop deceleration")
+        w(n, p.QUICK_STOP_OPTION, 0, d.quick_stop_option_code, "quick stop option code")
         if n.kind == "drive":
             vmax = int(u.rad_s_to_counts_s(self._limits.wheel_rate_max_rad_s))
             acc = int(u.rad_s2_to_counts_s2(d.drive_profile_accel_rad_s2))
@@ -329,13 +330,16 @@ class MotorController:
     def _state_now(self, n: _Node) -> p.State | None:
         return p.decode_state(self._read(n, p.STATUSWORD, 0, "statusword"))
 
-    def _command(self, n: _Node, cw: int, expect: p.State, what: str) -> None:
+    def _command(
+        self, n: _Node, cw: int, expect: p.State, what: str, also: p.State | None = None
+    ) -> None:
+        """Write a controlword; wait until 0x6041 shows `expect` (or `also`)."""
         self._write(n, p.CONTROLWORD, 0, cw, f"controlword ({what})")
         n.cw = cw
         deadline = time.monotonic() + self.cfg.drives.state_timeout_s
         while True:
             state = self._state_now(n)
-            if state is expect:
+            if state is expect or (also is not None and state is also):
                 return
             if time.monotonic() > deadline:
                 shown = state.value if state else "an undefined state"
@@ -664,7 +668,12 @@ class MotorController:
     def _quick_stop(self, n: _Node) -> None:
         state = self._state_now(n)
         if state is p.State.OPERATION_ENABLED:
-            self._command(n, p.CMD_QUICK_STOP, p.State.QUICK_STOP_ACTIVE, "quick stop")
+            # With 0x605A = 2 a drive already at rest passes QUICK STOP ACTIVE at once and
+            # shows SWITCH ON DISABLED by the time we look.
+            self._command(
+                n, p.CMD_QUICK_STOP, p.State.QUICK_STOP_ACTIVE, "quick stop",
+                also=p.State.SWITCH_ON_DISABLED,
+            )  # fmt: skip
 
     def _disable(self, n: _Node) -> None:
         state = self._state_now(n)

@@ -1,9 +1,11 @@
 """The device side of the CiA 402 drive state machine: pure functions, no I/O.
 
 Transitions follow CiA 402 (IEC 61800-7-201) figure "state machine", numbers in comments.
-Quick stop behaves as option code 6 (decelerate on the quick stop ramp and stay in QUICK
-STOP ACTIVE), so that "enable operation" (16) can leave it; the fault reaction decelerates on
-the quick stop ramp and then enters FAULT (14).
+Quick stop decelerates on the quick stop ramp (0x6085); what follows is 0x605A, the quick
+stop option code: 2 (the default in config/drives.yaml) ends in SWITCH ON DISABLED once the
+motor stands (12), and "enable operation" cannot leave QUICK STOP ACTIVE; 6 stays in QUICK
+STOP ACTIVE, which "enable operation" (16) leaves. The fault reaction decelerates on the
+quick stop ramp and then enters FAULT (14).
 """
 
 from __future__ import annotations
@@ -64,16 +66,39 @@ TRANSITIONS: dict[tuple[State, Command], State] = {
     (_S.OPERATION_ENABLED, _C.DISABLE_VOLTAGE): _S.SWITCH_ON_DISABLED,  # 9
     (_S.OPERATION_ENABLED, _C.QUICK_STOP): _S.QUICK_STOP_ACTIVE,  # 11
     (_S.QUICK_STOP_ACTIVE, _C.DISABLE_VOLTAGE): _S.SWITCH_ON_DISABLED,  # 12
-    (_S.QUICK_STOP_ACTIVE, _C.ENABLE_OPERATION): _S.OPERATION_ENABLED,  # 16
+    (_S.QUICK_STOP_ACTIVE, _C.ENABLE_OPERATION): _S.OPERATION_ENABLED,  # 16 (option 5-8)
     (_S.FAULT, _C.FAULT_RESET): _S.SWITCH_ON_DISABLED,  # 15
 }
+QUICK_STOP_OPTIONS = (2, 6)  # 0x605A values this emulation implements
 
 
-def next_state(state: State, command: Command) -> State:
-    """The state after a controlword command (FAULT REACTION ACTIVE ignores every command)."""
+def _stays_in_quick_stop(option: int) -> bool:
+    """CiA 402: option codes 5-8 stay in QUICK STOP ACTIVE, 1-4 end in SWITCH ON DISABLED."""
+    return 5 <= option <= 8
+
+
+def next_state(state: State, command: Command, quick_stop_option: int = 6) -> State:
+    """The state after a controlword command (FAULT REACTION ACTIVE ignores every command).
+
+    Transition 16 (QUICK STOP ACTIVE -> OPERATION ENABLED) exists only for quick stop
+    option codes 5-8."""
     if state is State.NOT_READY_TO_SWITCH_ON:
         return state  # leaves only through initialisation (transition 1, automatic)
+    if (
+        state is State.QUICK_STOP_ACTIVE
+        and command is Command.ENABLE_OPERATION
+        and not _stays_in_quick_stop(quick_stop_option)
+    ):
+        return state
     return TRANSITIONS.get((state, command), state)
+
+
+def on_quick_stop_done(state: State, quick_stop_option: int) -> State:
+    """Transition 12 (automatic): the quick stop ramp ended (the motor stands) and the option
+    code is 1-4."""
+    if state is State.QUICK_STOP_ACTIVE and not _stays_in_quick_stop(quick_stop_option):
+        return State.SWITCH_ON_DISABLED
+    return state
 
 
 def after_initialisation() -> State:

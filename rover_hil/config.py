@@ -306,6 +306,7 @@ class DrivesConfig:
     sdo_timeout_s: float = num(gt=0)
     master_node_id: int = num(ge=1, le=127)
     abort_connection_option: int = num(ge=0, le=3)  # 0x6007
+    quick_stop_option_code: Literal[2, 6]  # 0x605A (docs/protocol.md)
     drive_mode: Literal[3, 9]  # 0x6060: profile velocity or cyclic synchronous velocity
     steer_mode: Literal[8]  # 0x6060: cyclic synchronous position
     drive_profile_accel_rad_s2: float = num(gt=0)

@@ -121,3 +121,17 @@ def test_unit_conversions_round_trip_and_quantise() -> None:
     assert abs(float(u.torque_to_nm(u.nm_to_torque(1.234))) - 1.234) < 0.003
     assert p.gear_fraction(100.0) == (100, 1)
     assert p.gear_fraction(12.5) == (25, 2)
+
+
+@pytest.mark.parametrize("option", [1, 2, 3, 4])
+def test_quick_stop_options_1_to_4_have_no_transition_16_and_end_disabled(option: int) -> None:
+    assert sm.next_state(QSA, C.ENABLE_OPERATION, option) is QSA
+    assert sm.next_state(QSA, C.DISABLE_VOLTAGE, option) is SOD  # 12 by command still works
+    assert sm.on_quick_stop_done(QSA, option) is SOD  # 12, automatic at standstill
+    assert sm.on_quick_stop_done(OE, option) is OE
+
+
+@pytest.mark.parametrize("option", [5, 6, 7, 8])
+def test_quick_stop_options_5_to_8_stay_and_allow_transition_16(option: int) -> None:
+    assert sm.next_state(QSA, C.ENABLE_OPERATION, option) is OE
+    assert sm.on_quick_stop_done(QSA, option) is QSA

@@ -306,6 +306,38 @@ def test_master_heartbeat_loss_quick_stops_within_consumer_time(rig: Rig) -> Non
     assert rig.drives.state(1) is p.State.SWITCH_ON_DISABLED  # no consumer configured
 
 
+@pytest.mark.parametrize(
+    ("option", "after_enable", "at_rest"),
+    [
+        (2, p.State.QUICK_STOP_ACTIVE, p.State.SWITCH_ON_DISABLED),
+        (6, p.State.OPERATION_ENABLED, p.State.OPERATION_ENABLED),
+    ],
+)
+def test_quick_stop_option_code_decides_whether_enable_operation_leaves_it(
+    rig: Rig, option: int, after_enable: p.State, at_rest: p.State
+) -> None:
+    """0x605A = 2 (our default): an "enable operation" that arrives during the quick stop
+    ramp (e.g. an RPDO sent before the master saw the stop) cannot restart the wheel, and
+    the drive ends in SWITCH ON DISABLED; 6: CiA 402 transition 16 re-enables it."""
+    u = p.units_for(rig.cfg.drives, "drive", 30.0)
+    sdo = rig.nodes[1].sdo
+    sdo[p.QUICK_STOP_OPTION].raw = option
+    rig.enable(1, p.MODE_PV)
+    sdo[p.TARGET_VELOCITY].raw = int(u.rad_s_to_counts_s(2.0))
+    rig.drives.step(1.0)
+    assert rig.drives.wheel_rates_rad_s()[0] == pytest.approx(2.0, abs=0.02)
+    sdo[p.CONTROLWORD].raw = p.CMD_QUICK_STOP
+    rig.drives.step(0.02)  # ramping down: 2 rad/s at 20 rad/s^2 takes 0.1 s
+    assert rig.drives.state(1) is p.State.QUICK_STOP_ACTIVE
+    sdo[p.CONTROLWORD].raw = p.CMD_ENABLE_OPERATION  # the stale command
+    assert rig.drives.state(1) is after_enable
+    rig.drives.step(0.5)
+    assert rig.drives.state(1) is at_rest
+    w = rig.drives.wheel_rates_rad_s()[0]
+    assert w == pytest.approx(0.0 if option == 2 else 2.0, abs=0.02)
+    assert p.decode_state(sdo[p.STATUSWORD].raw) is at_rest
+
+
 def test_emcy_fault_and_fault_reset(rig: Rig) -> None:
     sdo = rig.nodes[3].sdo
     rig.enable(3, p.MODE_PV)

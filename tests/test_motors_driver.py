@@ -192,7 +192,9 @@ def test_master_heartbeat_loss_makes_the_drives_quick_stop() -> None:
         mc.suspend_heartbeat()
         await asyncio.sleep(cfg.drives.heartbeat_timeout_ms / 1000.0 + 0.2)
         fb = await cycles(mc, 20)
-        assert set(fb.state.values()) == {"QUICK STOP ACTIVE"}
+        # 0x605A = 2: after the quick stop ramp every drive is in SWITCH ON DISABLED, where
+        # no stale "enable operation" can restart it.
+        assert set(fb.state.values()) == {"SWITCH ON DISABLED"}
         np.testing.assert_allclose(fb.wheel_rate_rad_s, 0.0, atol=1e-3)
         ev = mc.drain_events()
         hb = {e.node_id for e in ev if e.kind == "emcy" and "heartbeat" in e.detail}
