@@ -11,8 +11,13 @@ work; the bridge does its whole cycle (CAN, serial, VO, estimator,
 controller, telemetry) and shares its process with the simulator. Goal: the bridge's p99
 no worse than the bare thread's.
 
-Phases run one after the other (each `--duration` s): idle baselines, idle bridge, then the
-same two with a busy process (a pure-Python spin loop) beside them.
+Two phases (each `--duration` s): idle, then with a busy process (a pure-Python spin loop)
+beside them. In each phase the baselines run in their own process AT THE SAME TIME as the
+bridge's loops (started once the bridge has printed its first progress line, i.e. after its
+bring-up), so the host's stalls (a shared VM: even a bare thread misses several % of its
+20 ms deadlines by a whole period) hit all three alike; run one after the other, the load of
+the other jobs on the machine drifted between the phases and the ratios swung 0.2x-3x. The
+baselines only sleep, so they take no CPU the bridge would need.
 
 Usage: .venv/bin/python tools/bench_loops.py [--duration S] [--quick] [--keep DIR]
 """
@@ -115,12 +120,43 @@ def baselines(duration_s: float) -> dict:
     return {kind: {n: _pct(v) for n, v in loops.items()} for kind, loops in res.items()}
 
 
-def bridge(duration_s: float, out: Path) -> dict:
-    cmd = [str(BIN / "rover-hil"), "drive", "--realtime", "--duration", f"{duration_s:g}"]
-    cmd += ["--path", "straight", "--out", str(out)]
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-    if p.returncode not in (0, 1):
-        raise SystemExit(f"{' '.join(cmd)} failed ({p.returncode}): {p.stderr.strip()[-400:]}")
+BRIDGE_MARGIN_S = 2.0  # the bridge runs this much longer than the baselines beside it
+BRING_UP_TIMEOUT_S = 120.0
+
+
+def bridge_with_baselines(duration_s: float, out: Path) -> tuple[dict, dict]:
+    """(bridge figures, baseline figures), the baselines measured while the bridge runs."""
+    cmd = [str(BIN / "rover-hil"), "drive", "--realtime"]
+    cmd += ["--duration", f"{duration_s + BRIDGE_MARGIN_S:g}", "--path", "straight"]
+    cmd += ["--out", str(out)]
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
+    started = threading.Event()
+    err: list[str] = []
+
+    def drain() -> None:  # keeps the pipe from filling; the first progress line = loops run
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            err.append(line)
+            if line.startswith("t "):
+                started.set()
+        started.set()
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    if not started.wait(BRING_UP_TIMEOUT_S):
+        proc.kill()
+        raise SystemExit(f"{' '.join(cmd)}: no progress within {BRING_UP_TIMEOUT_S:g} s")
+    base = run_baselines_child(duration_s) if proc.poll() is None else None
+    rc = proc.wait()
+    reader.join(5.0)
+    if rc not in (0, 1) or base is None:
+        raise SystemExit(f"{' '.join(cmd)} failed ({rc}): {''.join(err).strip()[-400:]}")
+    return _bridge_figures(out), base
+
+
+def _bridge_figures(out: Path) -> dict:
     s = json.loads((out / "summary.json").read_text())
     res = {}
     for name in PERIODS:
@@ -156,14 +192,16 @@ def main() -> int:
             busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
             time.sleep(0.5)
         try:
-            base = run_baselines_child(dur)
-            br = bridge(dur, keep / f"realtime-{load}")
+            br, base = bridge_with_baselines(dur, keep / f"realtime-{load}")
         finally:
             if busy is not None:
                 busy.kill()
                 busy.wait()
         results[load] = {"thread": base["thread"], "asyncio": base["asyncio"], "bridge": br}
-    print(f"loop lateness [ms], real time, {dur:g} s per phase, bridge runs in {keep}")
+    print(
+        f"loop lateness [ms], real time, {dur:g} s per phase, baselines measured while the "
+        f"bridge runs; bridge runs in {keep}"
+    )
     ok = True
     for load, r in results.items():
         for name in PERIODS:
