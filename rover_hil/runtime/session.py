@@ -9,6 +9,7 @@ states, in `InProcessFarEnd`, what an in-process far end must offer.
 from __future__ import annotations
 
 import asyncio
+import gc
 import dataclasses
 import logging
 import math
@@ -180,7 +181,15 @@ class DriveSession:
             if self._signal:
                 self.bridge.supervisor.signal(self._signal)
             rec.log_path("/path", 0.0, self.path.sample())
-            result = await self.bridge.run()
+            # A full collection walks every tracked object: 76k after bring-up (config, object
+            # dictionaries, LUT, imports), measured 12.6 ms, a pause in the loops. Frozen,
+            # collections during the run walk only what the run itself creates.
+            gc.collect()
+            gc.freeze()
+            try:
+                result = await self.bridge.run()
+            finally:
+                gc.unfreeze()
         except DriveError as e:
             error = str(e)
         finally:
