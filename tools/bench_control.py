@@ -2,6 +2,9 @@
 
 Prints p50/p99 of that figure for each controller beside a trivial baseline measured in
 the same run (10 + 1 bare numpy 4-vector updates), and their ratio. Target: p99 <= 1 ms.
+Also printed: one estimator update + the controller, the chain that runs back to back
+when a control step follows its sensor step (the other nine updates run in earlier 20 ms
+sensor cycles).
 Usage: .venv/bin/python tools/bench_control.py [--cycles N]
 """
 
@@ -74,6 +77,7 @@ def main() -> int:
         est = Estimator(cfg.rover, params=cfg.control.estimator)
         ctl = make_controller(mode, cfg)
         times: list[float] = []
+        chain: list[float] = []  # the last estimator update + the controller
         it = iter(data)
         # Warm-up cycle outside the figure: the feed-forward plan for a new slope is computed
         # once (tens of ms) and cached; it is reported separately.
@@ -84,15 +88,24 @@ def main() -> int:
         first = time.perf_counter() - t0
         for _ in range(args.cycles - 1):
             t0 = time.perf_counter()
-            for _ in range(per):
-                e = est.update(next(it))
+            for _ in range(per - 1):
+                est.update(next(it))
+            t1 = time.perf_counter()
+            e = est.update(next(it))
             ctl.update(e, path, dtc)
-            times.append(time.perf_counter() - t0)
+            t2 = time.perf_counter()
+            times.append(t2 - t0)
+            chain.append(t2 - t1)
         p50, p99 = pct(times, 50), pct(times, 99)
         print(
             f"{'estimator x' + str(per) + ' + ' + mode:40s} p50 {p50:7.4f} ms  p99 {p99:7.4f} ms"
             f"  ratio p99 {p99 / b99:6.0f}x  first cycle {first * 1e3:7.2f} ms"
             f"  {'OK' if p99 <= 1.0 else 'OVER 1 ms'}"
+        )
+        c50, c99 = pct(chain, 50), pct(chain, 99)
+        print(
+            f"{'  estimator x1 + ' + mode + ' (one chain)':40s} p50 {c50:7.4f} ms  p99 {c99:7.4f} ms"
+            f"  {'OK' if c99 <= 1.0 else 'OVER 1 ms'}"
         )
     return 0
 
