@@ -9,8 +9,8 @@ states, in `InProcessFarEnd`, what an in-process far end must offer.
 from __future__ import annotations
 
 import asyncio
-import gc
 import dataclasses
+import gc
 import logging
 import math
 import os
