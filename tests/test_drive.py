@@ -177,6 +177,22 @@ def test_arc_and_waypoint_paths_are_followed(runs, tmp_path: Path) -> None:
     assert s["final_pose"]["x"] == pytest.approx(0.4, abs=0.01)
 
 
+def test_table_shows_sub_millimetre_errors() -> None:
+    from rover_hil.commands.drive import format_table
+
+    errs = {"distance_error_m": {"rms": 0.00026, "final": -0.00018}}
+    errs["orientation_error_deg"] = {"rms": 0.23, "final": 0.21}
+    head = {"path_length_m": 1.0, "mode": "merged", "path": "straight", "slope_deg": 10.0}
+    head |= {"duration_s": 116.3, "exit_reason": "path_end", "ground_truth": True}
+    lines = format_table({**head, **errs, "estimated": errs}).splitlines()
+    assert lines[0] == "mode merged, path straight 1 m, slope 10 deg, 116.3 s, exit: path_end"
+    truth = lines[3].split()
+    assert truth[:2] == ["ground", "truth"]
+    # orientation rms, final; distance rms, final, each with its % (of pi/2, of the length)
+    assert truth[2] == "0.23" and truth[10] == "0.0003" and truth[11:13] == ["(", "0.03"]
+    assert truth[14] == "-0.0002" and lines[4].startswith("estimate")
+
+
 def test_run_directory_holds_every_file(runs) -> None:
     s = runs("feedback", "--mode", "feedback", "--slope", "10")
     d: Path = s["_dir"]

@@ -228,7 +228,10 @@ class _Progress:
 
 
 def format_table(summary: dict) -> str:
-    """The paper's Table 6 form: orientation and distance error, rms and final, with %."""
+    """The paper's Table 6 form: orientation and distance error, rms and final, with %.
+
+    Distance in m to 0.1 mm: the paper's figures are around 0.011 m, the simulator's are often
+    below 1 mm, which three decimals would show as 0.000."""
     length = summary["path_length_m"]
     rows = []
 
@@ -238,8 +241,8 @@ def format_table(summary: dict) -> str:
         d, o = block["distance_error_m"], block["orientation_error_deg"]
         rows.append(
             f"{label:<22} {o['rms']:7.2f} ({o['rms'] / 90 * 100:5.1f} %) {o['final']:7.2f} "
-            f"({abs(o['final']) / 90 * 100:5.1f} %)   {d['rms']:6.3f} ({d['rms'] / length * 100:5.1f} %) "
-            f"{d['final']:6.3f} ({abs(d['final']) / length * 100:5.1f} %)"
+            f"({abs(o['final']) / 90 * 100:5.1f} %)   {d['rms']:7.4f} ({d['rms'] / length * 100:5.2f} %) "
+            f"{d['final']:7.4f} ({abs(d['final']) / length * 100:5.2f} %)"
         )
 
     truth = (
@@ -254,8 +257,8 @@ def format_table(summary: dict) -> str:
         f"{summary['slope_deg']:g} deg, {summary['duration_s']:.1f} s, exit: {summary['exit_reason']}"
     )
     cols = (
-        f"{'':<22} {'orientation error [deg]':^35}   {'distance error [m]':^33}\n"
-        f"{'':<22} {'rms':^17} {'final':^17}   {'rms':^16} {'final':^16}"
+        f"{'':<22} {'orientation error [deg]':^35}   {'distance error [m]':^35}\n"
+        f"{'':<22} {'rms':^17} {'final':^17}   {'rms':^17} {'final':^17}"
     )
     return "\n".join([head, cols, *rows])
 
