@@ -58,16 +58,27 @@ def test_realtime_propagates_step_errors() -> None:
         asyncio.run(RealtimeScheduler([Loop("x", 0.01, bad)]).run(max_time_s=1.0))
 
 
-def test_a_skip_of_several_deadlines_is_seen_as_that_many_in_a_row() -> None:
+def test_a_skip_of_several_deadlines_is_seen_as_that_many_in_a_row(monkeypatch) -> None:
     """The supervisor looks between cycles, when the run of misses has already ended: the
-    peak since its last look must still show it."""
+    peak since its last look must still show it. On an injected clock that only sleeping
+    advances (on the wall clock a host stall near the end made the run end mid-miss)."""
+    now = [0.0]
+    real_sleep = asyncio.sleep
+
+    async def fake_sleep(delay: float, *args: object) -> None:
+        now[0] += max(delay, 1e-9)  # sleep(0) too moves time on: the spin-wait ends
+        await real_sleep(0)
+
+    monkeypatch.setattr(asyncio, "sleep", fake_sleep)
 
     async def stall(k: int, t: float) -> None:
         if k == 1:
             await asyncio.sleep(0.095)  # past four more deadlines of a 20 ms loop
 
     loop = Loop("control", 0.02, stall)
-    asyncio.run(RealtimeScheduler([loop]).run(max_time_s=0.2))
+    asyncio.run(RealtimeScheduler([loop], clock=lambda: now[0]).run(max_time_s=0.2))
+    assert loop.stats.overruns == 4  # deadlines 0.04 .. 0.10 s, skipped, not bursted
+    assert loop.stats.times_s == pytest.approx([0.0, 0.02, 0.12, 0.14, 0.16, 0.18, 0.2])
     assert loop.stats.consecutive_overruns == 0  # over by the end
-    assert loop.stats.take_peak() >= 4
+    assert loop.stats.take_peak() == 4
     assert loop.stats.take_peak() == 0  # taken
