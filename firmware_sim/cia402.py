@@ -69,7 +69,6 @@ TRANSITIONS: dict[tuple[State, Command], State] = {
     (_S.QUICK_STOP_ACTIVE, _C.ENABLE_OPERATION): _S.OPERATION_ENABLED,  # 16 (option 5-8)
     (_S.FAULT, _C.FAULT_RESET): _S.SWITCH_ON_DISABLED,  # 15
 }
-QUICK_STOP_OPTIONS = (2, 6)  # 0x605A values this emulation implements
 
 
 def _stays_in_quick_stop(option: int) -> bool:

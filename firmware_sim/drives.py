@@ -122,11 +122,6 @@ class _Drive:
         self._subscribed: list[tuple[int, Callable]] = []
 
     # ----------------------------------------------------------------- object dictionary
-    def quick_stop_option(self) -> int:
-        """0x605A as the master configured it (a stored value, never a live one)."""
-        obj = self.od[p.QUICK_STOP_OPTION]
-        return int(obj.decode_raw(self.node.get_data(p.QUICK_STOP_OPTION, 0)))
-
     def value(self, index: int, subindex: int = 0) -> int:
         """A numeric object's current value (live values from the motor model)."""
         live = self.array._live(self, index)
@@ -495,7 +490,7 @@ class DriveArray:
                 if drv.state is p.State.FAULT_REACTION_ACTIVE and stopped:
                     drv.state = sm.on_fault_reaction_done(drv.state)
                 elif drv.state is p.State.QUICK_STOP_ACTIVE and stopped:
-                    drv.state = sm.on_quick_stop_done(drv.state, drv.quick_stop_option())
+                    drv.state = sm.on_quick_stop_done(drv.state, drv.value(p.QUICK_STOP_OPTION))
 
     def lock_wheel(self, wheel: int, locked: bool) -> None:
         """Stuck-wheel fault: the wheel (0..3) cannot turn; its motor stalls at the torque
@@ -628,7 +623,7 @@ class DriveArray:
         cmd = sm.decode_command(cw, drv.cw)
         drv.cw = cw
         old = drv.state
-        drv.state = sm.next_state(old, cmd, drv.quick_stop_option())
+        drv.state = sm.next_state(old, cmd, drv.value(p.QUICK_STOP_OPTION))
         if old is p.State.FAULT and drv.state is not p.State.FAULT:
             drv.error_code = drv.error_register = 0
             drv.node.emcy.reset()

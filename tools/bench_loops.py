@@ -32,6 +32,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -66,30 +67,29 @@ def _late(period: float, deadline: float, k: int, out: list[float], skip: list[i
     return k + 1
 
 
-def _thread_loop(period: float, t0: float, until: float, out: list[float]) -> None:
+def _delays(period: float, t0: float, until: float, out: list[float]) -> Iterator[float]:
+    """The deadline schedule both baselines share: yields how long to sleep until the next
+    deadline, records the wake-up when resumed, and appends the overrun count at the end."""
     k, skip = 0, [0]
     while True:
         deadline = t0 + k * period
         if deadline > until:
             out.append(skip[0])
             return
-        delay = deadline - time.monotonic()
+        yield deadline - time.monotonic()
+        k = _late(period, deadline, k, out, skip)
+
+
+def _thread_loop(period: float, t0: float, until: float, out: list[float]) -> None:
+    for delay in _delays(period, t0, until, out):
         if delay > 0:
             time.sleep(delay)
-        k = _late(period, deadline, k, out, skip)
 
 
 async def _async_loop(period: float, t0: float, until: float, out: list[float]) -> None:
-    k, skip = 0, [0]
-    while True:
-        deadline = t0 + k * period
-        if deadline > until:
-            out.append(skip[0])
-            return
-        delay = deadline - time.monotonic()
+    for delay in _delays(period, t0, until, out):
         if delay > 0:
             await asyncio.sleep(delay)
-        k = _late(period, deadline, k, out, skip)
 
 
 def baselines(duration_s: float) -> dict:

@@ -650,8 +650,8 @@ class _Bench:
         t_suspend = time.monotonic()
         # The master falls silent but for SYNC: no heartbeat and no RPDOs (on a drive with
         # quick stop option code 5-8 an "enable operation" in an RPDO would take it out of
-        # QUICK STOP ACTIVE again, CiA 402 transition 16). SYNC keeps the simulator's clock running; on a rig the
-        # SYNC producer may be another device.
+        # QUICK STOP ACTIVE again, CiA 402 transition 16). SYNC keeps the simulator's clock
+        # running; on a rig the SYNC producer may be another device.
         # The drives watch the heartbeat on the wall clock: the reaction is wall time (to the
         # SYNC whose answer shows it). The quick-stop ramp after it is counted in SYNC time,
         # the drives' own time base (as the motion tests are).

@@ -90,9 +90,15 @@ class _Base:
         self._prev = None
 
     def _maneuver(
-        self, est: Estimate, theta_d: np.ndarray, rates: np.ndarray, speed: float, beta: np.ndarray
+        self,
+        est: Estimate,
+        theta_d: np.ndarray,
+        rates: np.ndarray,
+        speed: float,
+        beta: np.ndarray,
+        slip_compensated: bool = True,
     ) -> fb.Maneuver:
-        """Eqs 19-26 for this rover: steering and slip-compensated wheel rates."""
+        """Eqs 19-25 for this rover, and eq 26 (slip-compensated wheel rates) if asked."""
         return fb.maneuver(
             self.cfg.rover.geometry,
             self.cfg.rover.wheel.radius_m,
@@ -102,8 +108,8 @@ class _Base:
             speed,
             beta,
             self._previous(est),
-            slip_ratio=np.asarray(est.wheel_slip_ratio, float),
-            s_ref=self.cfg.control.reference.slip_ratio,
+            slip_ratio=np.asarray(est.wheel_slip_ratio, float) if slip_compensated else None,
+            s_ref=self.cfg.control.reference.slip_ratio if slip_compensated else None,
         )
 
     def _previous(self, est: Estimate) -> np.ndarray:
@@ -299,16 +305,8 @@ class FeedForwardController(_Base):
         # At equilibrium the wheel's slip angle is -delta (it moves along the path while
         # pointing uphill by delta), so "steer less the slip angle" of eq 22 adds delta.
         beta_pred = -np.asarray(plan.steering_rad)
-        m = fb.maneuver(
-            self.cfg.rover.geometry,
-            self.cfg.rover.wheel.radius_m,
-            est.yaw_rad,
-            theta_d,
-            rates,
-            vd,
-            beta_pred,
-            self._previous(est),
-        )
+        # Wheel rates come from the plan, not from eq 26: no slip compensation here.
+        m = self._maneuver(est, theta_d, rates, vd, beta_pred, slip_compensated=False)
         # The plan's wheel rate for speed vd, scaled by the wheel's speed under the twist.
         w = np.asarray(plan.wheel_rate_rad_s) * m.speed_m_s / vd
         info = {**_err_info(errs), "feedforward": _plan_info(plan)}
@@ -364,9 +362,9 @@ class MergedController(_Base):
             self._heading_i += errs.theta_e * dt_s
             self._heading_i = max(-lim / ki, min(lim / ki, self._heading_i))
         i_rate = -ki * self._heading_i
-        kappa_rate = vd * errs.point.curvature_1_m + i_rate
-        rf = kappa_rate + fb.front_pair_rate(c.gains, vd, errs.le, errs.theta_e, errs.theta_e_dot)
-        rr = kappa_rate + fb.rear_pair_rate(
+        both_rate = vd * errs.point.curvature_1_m + i_rate  # path turning + integral
+        rf = both_rate + fb.front_pair_rate(c.gains, vd, errs.le, errs.theta_e, errs.theta_e_dot)
+        rr = both_rate + fb.rear_pair_rate(
             c.gains, vd, est.beta0_rad, errs.theta_e, errs.theta_e_dot
         )
         rates = fb.per_wheel(rf, rr)
