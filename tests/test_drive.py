@@ -177,6 +177,31 @@ def test_arc_and_waypoint_paths_are_followed(runs, tmp_path: Path) -> None:
     assert s["final_pose"]["x"] == pytest.approx(0.4, abs=0.01)
 
 
+def test_the_collector_is_frozen_during_the_loops_only(monkeypatch, tmp_path: Path) -> None:
+    """Bring-up objects are frozen out of the collector while the loops run (no full
+    collection walks them mid-run), and given back afterwards."""
+    import gc
+
+    from rover_hil.commands import drive as drive_cmd
+
+    seen: list[int] = []
+
+    class Probe:
+        def __init__(self, *args: object) -> None:
+            pass
+
+        def __call__(self, p: dict) -> None:
+            seen.append(gc.get_freeze_count())
+
+        def done(self) -> None:
+            pass
+
+    monkeypatch.setattr(drive_cmd, "_Progress", Probe)
+    assert main(["drive", "--duration", "1", "--no-camera", "--out", str(tmp_path / "r")]) == 0
+    assert seen and min(seen) > 1000  # every progress call saw the frozen bring-up objects
+    assert gc.get_freeze_count() == 0
+
+
 def test_table_shows_sub_millimetre_errors() -> None:
     from rover_hil.commands.drive import format_table
 
@@ -222,6 +247,10 @@ def test_run_directory_holds_every_file(runs) -> None:
         # --set after the command is the same option as before it.
         (["--set", "moon.x=1"], "--set moon.x=1: unknown section 'moon'"),
         (["--set", "control.merged.heading_integral_gain=-1"], "heading_integral_gain"),
+        (
+            ["--set", "drives.quick_stop_option_code=5"],
+            "quick_stop_option_code: must be one of 2, 6 (got 5)",
+        ),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args: list[str], message: str, tmp_path: Path) -> None:
