@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -53,6 +55,18 @@ def test_slips_are_finite_and_zero_at_rest() -> None:
 def test_slip_ratio_always_in_range(rw: float, vx: float) -> None:
     s = float(k.slip_ratio(rw, vx))
     assert -1.0 <= s <= 1.0
+
+
+speeds = st.one_of(st.floats(-1, 1), st.sampled_from([0.0, -0.0, 1e-3, -1e-3, 5e-4, -5e-4]))
+
+
+@given(speeds, speeds)
+def test_one_wheel_slip_forms_equal_the_array_forms(a: float, b: float) -> None:
+    """The estimator's plain-float forms are the same definitions: the slip ratio to the last
+    bit, the slip angle within the one ulp by which numpy's and libm's atan may differ."""
+    assert k.slip_ratio_1(a, b) == float(k.slip_ratio(a, b))
+    ref = float(k.slip_angle(a, b))
+    assert abs(k.slip_angle_1(a, b) - ref) <= math.ulp(ref)
 
 
 def test_wheel_frame_of_straight_wheel_is_body_frame() -> None:

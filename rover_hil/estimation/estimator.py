@@ -111,20 +111,21 @@ class Estimate:
         return out
 
 
-def _rot(yaw: float) -> np.ndarray:
-    """2x2 body -> slope rotation (kinematics.rotation for one scalar, without its stacking
-    overhead: this runs 50 times a second)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s], [s, c]])
-
-
-def _vec4(value: object, name: str) -> np.ndarray:
-    a = np.array(value, dtype=float)  # a copy: the estimate must not alias the caller's array
-    if a.shape != (4,):
-        raise ValueError(f"sensor frame {name}: must have 4 values (got shape {a.shape})")
-    if not np.isfinite(a).all():
-        raise ValueError(f"sensor frame {name}: must be finite (got {a.tolist()})")
-    return a
+def _floats4(value: object, name: str) -> list[float]:
+    """4 finite floats (a new list: the estimate must not alias the caller's array)."""
+    try:
+        vals = value.tolist() if isinstance(value, np.ndarray) else list(value)  # type: ignore[call-overload]
+        ok = len(vals) == 4
+        if ok:
+            vals = [float(v) for v in vals]
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        shape = np.shape(value)
+        raise ValueError(f"sensor frame {name}: must have 4 values (got shape {shape})")
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"sensor frame {name}: must be finite (got {vals})")
+    return vals
 
 
 def _finite_or_none(value: float | None, name: str) -> float | None:
@@ -136,9 +137,9 @@ def _finite_or_none(value: float | None, name: str) -> float | None:
     return v
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
-    """Read-only view; callers pass arrays nobody else holds."""
-    a = np.asarray(a, dtype=float).view()
+def _frozen(values: list) -> np.ndarray:
+    """A new read-only array."""
+    a = np.array(values, dtype=float)
     a.setflags(write=False)
     return a
 
@@ -156,18 +157,23 @@ class Estimator:
         self.rover = rover
         self.p = params
         self._initial = tuple(float(v) for v in initial_pose)
+        # Plain floats throughout: on 4-vectors numpy's per-call overhead was most of the
+        # update's time (docs/PERFORMANCE.md).
+        self._offsets = [
+            (float(x), float(y)) for x, y in kinematics.wheel_offsets_body(rover.geometry)
+        ]
         self.reset()
 
     def reset(self) -> None:
         x, y, yaw = self._initial
         self._t = 0.0
-        self._xy = np.array([x, y])
+        self._x, self._y = x, y
         self._yaw = yaw
         self._bias = 0.0
-        self._v = np.zeros(2)  # body velocity
+        self._vx = self._vy = 0.0  # body velocity
         self._rate = 0.0
         self._vo_rate = 0.0  # yaw rate of the last good VO increment (gyro fallback)
-        self._anchor_xy = self._xy.copy()  # pose at the previous camera frame
+        self._anchor_x, self._anchor_y = x, y  # pose at the previous camera frame
         self._anchor_yaw = yaw
         self._yaw_vo = yaw  # yaw integrated from VO dyaw alone (the yaw reference)
         self._since_vo = 0.0  # time since the previous VO increment (good or not)
@@ -178,22 +184,21 @@ class Estimator:
         self._slope: float | None = None
         self._roll = 0.0
         self._pitch = 0.0
-        self._s = np.zeros(4)
-        self._beta = np.zeros(4)
+        self._s = [0.0] * 4
+        self._beta = [0.0] * 4
 
     # ------------------------------------------------------------------ one cycle
     def update(self, frame: SensorFrame) -> Estimate:
         dt = float(frame.dt_s)
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"sensor frame dt_s: must be a finite number > 0 (got {frame.dt_s!r})")
-        steer = _vec4(frame.steering_rad, "steering_rad")
-        wrate = _vec4(frame.wheel_rate_rad_s, "wheel_rate_rad_s")
+        steer = _floats4(frame.steering_rad, "steering_rad")
+        wrate = _floats4(frame.wheel_rate_rad_s, "wheel_rate_rad_s")
         gyro = _finite_or_none(frame.gyro_yaw_rate_rad_s, "gyro_yaw_rate_rad_s")
         roll = _finite_or_none(frame.roll_rad, "roll_rad")
         pitch = _finite_or_none(frame.pitch_rad, "pitch_rad")
         flags: list[str] = []
         p = self.p
-        geom = self.rover.geometry
         r = self.rover.wheel.radius_m
 
         self._t += dt
@@ -212,17 +217,20 @@ class Estimator:
         stale_before = self._vo_age > p.vo_timeout_s
         if vo is not None:
             span = float(vo.span_s) if vo.span_s is not None else self._since_vo
+            dx, dy, dyaw = float(vo.dx_m), float(vo.dy_m), float(vo.dyaw_rad)
             good = (
                 bool(vo.ok)
                 and float(vo.confidence) >= p.vo_min_confidence
-                and all(math.isfinite(float(v)) for v in (vo.dx_m, vo.dy_m, vo.dyaw_rad))
+                and math.isfinite(dx)
+                and math.isfinite(dy)
+                and math.isfinite(dyaw)
                 and span > 0
             )
             if good and not stale_before:
                 # PI complementary filter on yaw: the VO-integrated yaw is the reference,
                 # the gap corrects the yaw (P) and the gyro bias (I); with gain g per VO
                 # frame the bias loop's slow mode has about bias_time_constant_s.
-                self._yaw_vo += float(vo.dyaw_rad)
+                self._yaw_vo += dyaw
                 if gyro is not None:
                     e = self._yaw - self._yaw_vo
                     g = p.yaw_correction_gain
@@ -230,11 +238,13 @@ class Estimator:
                     self._bias += g * e / p.bias_time_constant_s
                 else:
                     self._yaw = self._yaw_vo
-                d = np.array([float(vo.dx_m), float(vo.dy_m)])
-                self._xy = self._anchor_xy + _rot(self._anchor_yaw) @ d
+                c, sn = math.cos(self._anchor_yaw), math.sin(self._anchor_yaw)
+                self._x = self._anchor_x + (c * dx - sn * dy)
+                self._y = self._anchor_y + (sn * dx + c * dy)
                 a = span / (p.velocity_time_constant_s + span)
-                self._v = self._v + a * (d / span - self._v)
-                self._vo_rate = float(vo.dyaw_rad) / span
+                self._vx += a * (dx / span - self._vx)
+                self._vy += a * (dy / span - self._vy)
+                self._vo_rate = dyaw / span
                 self._vo_age = 0.0
                 self._vo_seen = True
                 self._dr = 0.0
@@ -245,43 +255,52 @@ class Estimator:
                 if good:
                     self._vo_age = 0.0
             # Every camera frame becomes the anchor of the next increment.
-            self._anchor_xy = self._xy.copy()
+            self._anchor_x, self._anchor_y = self._x, self._y
             self._anchor_yaw = self._yaw
             self._since_vo = 0.0
 
         stale = self._vo_age > p.vo_timeout_s
         if stale:
             flags.append("vo_stale")
-            self._v = self._dead_reckoning_velocity(steer, wrate)
+            self._vx, self._vy = self._dead_reckoning_velocity(steer, wrate)
         if vo is None or stale:
-            step = _rot(self._yaw) @ self._v * dt
-            self._xy = self._xy + step
+            c, sn = math.cos(self._yaw), math.sin(self._yaw)
+            step_x = (c * self._vx - sn * self._vy) * dt
+            step_y = (sn * self._vx + c * self._vy) * dt
+            self._x += step_x
+            self._y += step_y
             if stale:
-                self._dr += float(np.hypot(*step))
+                self._dr += math.hypot(step_x, step_y)
 
-        vbx, vby = float(self._v[0]), float(self._v[1])
+        vbx, vby, w = self._vx, self._vy, self._rate
         speed = math.hypot(vbx, vby)
-        v_wheel_body = kinematics.wheel_velocities_body(vbx, vby, self._rate, geom)
-        wvx, wvy = kinematics.to_wheel_frame(v_wheel_body, steer)
-        wv = np.empty((4, 2))
-        wv[:, 0], wv[:, 1] = wvx, wvy
+        # Each wheel's velocity of the rigid twist (v + w x r_i), in its steered frame.
+        wv: list[tuple[float, float]] = []
+        for (ox, oy), d in zip(self._offsets, steer, strict=True):
+            bx, by = vbx - w * oy, vby + w * ox
+            c, sn = math.cos(d), math.sin(d)
+            wv.append((c * bx + sn * by, -sn * bx + c * by))
         thr = p.standstill_speed_m_s
         if stale:
             pass  # slips frozen: they are what the dead reckoning assumes
-        elif speed < thr and (np.abs(r * wrate) < thr).all():
+        elif speed < thr and all(abs(r * wr) < thr for wr in wrate):
             flags.append("standstill")
-            self._s = np.zeros(4)
-            self._beta = np.zeros(4)
+            self._s = [0.0] * 4
+            self._beta = [0.0] * 4
         elif not self._vo_seen:
             # Slips stay 0 until VO has measured the body's motion: learnt from a velocity
             # nobody measured, a spinning-up wheel reads slip 1 and, frozen, holds the dead
             # reckoning at rest for good (a run without camera never got anywhere).
             pass
-        else:  # new arrays each cycle: the estimates handed out stay unchanged
-            self._s = np.asarray(kinematics.slip_ratio(r * wrate, wvx))
-            moving = np.hypot(wvx, wvy) >= thr
-            self._beta = np.where(moving, kinematics.slip_angle(wvx, wvy), 0.0)
-        beta0 = float(kinematics.slip_angle(vbx, vby)) if speed >= thr else 0.0
+        else:
+            self._s = [
+                kinematics.slip_ratio_1(r * wr, vx) for wr, (vx, _) in zip(wrate, wv, strict=True)
+            ]
+            self._beta = [
+                kinematics.slip_angle_1(vx, vy) if math.hypot(vx, vy) >= thr else 0.0
+                for vx, vy in wv
+            ]
+        beta0 = kinematics.slip_angle_1(vbx, vby) if speed >= thr else 0.0
 
         if roll is not None and pitch is not None:
             ts, _ = kinematics.slope_from_roll_pitch(roll, pitch)
@@ -295,8 +314,8 @@ class Estimator:
 
         return Estimate(
             t_s=self._t,
-            x_m=float(self._xy[0]),
-            y_m=float(self._xy[1]),
+            x_m=self._x,
+            y_m=self._y,
             yaw_rad=self._yaw,
             vbx_m_s=vbx,
             vby_m_s=vby,
@@ -317,17 +336,23 @@ class Estimator:
             flags=tuple(flags),
         )
 
-    def _dead_reckoning_velocity(self, steer: np.ndarray, wrate: np.ndarray) -> np.ndarray:
+    def _dead_reckoning_velocity(
+        self, steer: list[float], wrate: list[float]
+    ) -> tuple[float, float]:
         """Body velocity from encoders and gyro with the last slips: each wheel's ground
         velocity in its frame is (vx, vx tan beta) with vx from its slip ratio (eqs 12-13
         inverted), turned into the body frame; with the yaw rate known, the least-squares
         rigid twist through the four is the mean of v_i - omega x r_i."""
-        rw = self.rover.wheel.radius_m * wrate
-        s = self._s
-        vx = np.where(s >= 0, rw * (1.0 - s), rw / np.maximum(1.0 + s, _MIN_BRAKE_DENOM))
-        vy = vx * np.tan(self._beta)
-        c, sn = np.cos(steer), np.sin(steer)
-        vb = np.stack([c * vx - sn * vy, sn * vx + c * vy], axis=-1)
-        off = kinematics.wheel_offsets_body(self.rover.geometry)
+        r = self.rover.wheel.radius_m
         w = self._rate
-        return np.array([np.mean(vb[:, 0] + w * off[:, 1]), np.mean(vb[:, 1] - w * off[:, 0])])
+        sx = sy = 0.0
+        for d, wr, s, beta, (ox, oy) in zip(
+            steer, wrate, self._s, self._beta, self._offsets, strict=True
+        ):
+            rw = r * wr
+            vx = rw * (1.0 - s) if s >= 0 else rw / max(1.0 + s, _MIN_BRAKE_DENOM)
+            vy = vx * math.tan(beta)
+            c, sn = math.cos(d), math.sin(d)
+            sx += c * vx - sn * vy + w * oy
+            sy += sn * vx + c * vy - w * ox
+        return sx / 4.0, sy / 4.0

@@ -8,6 +8,8 @@ angle delta_i (positive counter-clockwise seen from above, i.e. toward the left)
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from rover_hil.config import Geometry
@@ -80,6 +82,24 @@ def slip_angle(
     to +-90 deg with the sign of vy (for vx >= 0)."""
     v = np.asarray(vx, dtype=float)
     return np.arctan(np.asarray(vy, dtype=float) / _reg(v, eps))
+
+
+def _reg_1(d: float, eps: float) -> float:
+    """_reg for one float."""
+    return -max(-d, eps) if d < 0 else max(d, eps)
+
+
+# One-wheel forms on plain floats, for the 50 Hz estimator: on 4-vectors numpy's per-call
+# overhead was most of its time. The definitions are those above; tests hold them equal.
+def slip_ratio_1(r_omega: float, vx: float, eps: float = LOW_SPEED_M_S) -> float:
+    """slip_ratio (eqs 12-13) of one wheel."""
+    denom = r_omega if abs(r_omega) >= abs(vx) else vx
+    return min(1.0, max(-1.0, (r_omega - vx) / _reg_1(denom, eps)))
+
+
+def slip_angle_1(vx: float, vy: float, eps: float = LOW_SPEED_M_S) -> float:
+    """slip_angle (eq 14 form) of one wheel or of the vehicle."""
+    return math.atan(vy / _reg_1(vx, eps))
 
 
 def roll_pitch_on_slope(slope_rad: float, yaw_rad: float) -> tuple[float, float]:

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from rover_hil.config import SoilConfig, Wheel
 from rover_hil.physics.terramechanics import balance_curve, first_crossing, wheel_forces
@@ -169,6 +168,10 @@ def fit_soil(
 
     # Finite-difference step of 1 % in each log-parameter: the steering residuals come from
     # a 0.5 deg grid with linear interpolation, so much smaller steps see its kinks.
+    # Imported here: scipy.optimize costs 0.3 s of start-up, and every `rover-hil` command
+    # imports this module (for its help text); only a fit needs it.
+    from scipy.optimize import least_squares
+
     sol = least_squares(fun, x0, method="trf", diff_step=1e-2, x_scale=1.0)
     fitted = soil_at(sol.x)
     res = residuals_of(fitted)
