@@ -325,3 +325,23 @@ def test_reader_refuses_what_is_not_a_run(tmp_path: Path) -> None:
     (tmp_path / "bad" / "telemetry.mcap").write_bytes(b"hello world, not mcap")
     with pytest.raises(RunDirError, match="not an MCAP file"):
         read_run(tmp_path / "bad")
+
+
+def test_encode_takes_numpy_int_keys_and_non_finite() -> None:
+    from rover_hil.telemetry.recorder import encode
+
+    strided = np.arange(6.0).reshape(2, 3)[:, ::2]  # not C-contiguous: through the fallback
+    payload = {
+        "a": np.arange(3.0),
+        1: np.float32(0.5),
+        "b": strided,
+        "c": (np.int64(7), float("inf")),
+        "d": np.array([1.0, np.nan]),
+    }
+    assert json.loads(encode(payload)) == {
+        "a": [0.0, 1.0, 2.0],
+        "1": 0.5,
+        "b": [[0.0, 2.0], [3.0, 5.0]],
+        "c": [7, None],
+        "d": [1.0, None],
+    }
