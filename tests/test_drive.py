@@ -202,6 +202,45 @@ def test_the_collector_is_frozen_during_the_loops_only(monkeypatch, tmp_path: Pa
     assert gc.get_freeze_count() == 0
 
 
+def test_realtime_sensor_loop_runs_while_the_controller_computes(monkeypatch, tmp_path) -> None:
+    """In real time a slow controller update (a feed-forward re-plan takes tens of ms) runs
+    off the event loop: the 50 Hz sensor steps go on meanwhile instead of waiting."""
+    from rover_hil.runtime import bridge as bridge_mod
+    from rover_hil.runtime import session as session_mod
+
+    sensor_steps = [0]
+    during: list[int] = []
+    real_step = bridge_mod.Bridge._sensor_step
+
+    async def counting_step(self, k: int, t: float) -> None:
+        await real_step(self, k, t)
+        sensor_steps[0] += 1
+
+    real_make = session_mod.make_controller
+
+    def slow_make(*args, **kwargs):
+        ctl = real_make(*args, **kwargs)
+        update = ctl.update
+
+        def slow_update(est, path, dt):
+            before = sensor_steps[0]
+            time.sleep(0.1)  # five sensor periods
+            during.append(sensor_steps[0] - before)
+            return update(est, path, dt)
+
+        ctl.update = slow_update
+        return ctl
+
+    monkeypatch.setattr(bridge_mod.Bridge, "_sensor_step", counting_step)
+    monkeypatch.setattr(session_mod, "make_controller", slow_make)
+    out = tmp_path / "r"
+    code = main(["drive", "--realtime", "--duration", "2", "--no-camera", "--out", str(out)])
+    assert code == 0
+    assert len(during) >= 5
+    # Inline, no sensor step could complete during an update: every entry would be 0.
+    assert max(during) >= 2, during
+
+
 def test_table_shows_sub_millimetre_errors() -> None:
     from rover_hil.commands.drive import format_table
 

@@ -9,6 +9,7 @@ safe stop of every drive.
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import logging
 import math
 import time
@@ -234,6 +235,7 @@ class Bridge:
         self._control_loop: Loop | None = None
         self._t = 0.0
         self._last_k: int | None = None
+        self._compute: concurrent.futures.ThreadPoolExecutor | None = None
 
     # ----------------------------------------------------------------- the two loops
     async def _sensor_step(self, k: int, t: float) -> None:
@@ -299,7 +301,15 @@ class Bridge:
     async def _control_step(self, k: int, t: float) -> None:
         if self.est is None:
             return
-        cmd = self.controller.update(self.est, self.path, self.control_period)
+        if self._compute is None:
+            cmd = self.controller.update(self.est, self.path, self.control_period)
+        else:
+            # In real time the controller runs off the event loop: a feed-forward re-plan
+            # takes tens of ms (46 ms measured), which inline would stall the 50 Hz loop.
+            # The controller only reads the estimate it is given (immutable) and the path.
+            cmd = await asyncio.get_running_loop().run_in_executor(
+                self._compute, self.controller.update, self.est, self.path, self.control_period
+            )
         clamps = cmd.info.get("clamped", [])
         if clamps:
             self.supervisor.clamped(len(clamps))
@@ -451,11 +461,17 @@ class Bridge:
         self._control_loop = Loop("control", self.control_period, self._control_step)
         loops = [self._sensor_loop, self._control_loop]
         sched = LockstepScheduler(loops) if self.lockstep else RealtimeScheduler(loops)
+        if not self.lockstep:  # in lockstep inline: one thread hand-off fewer per cycle
+            self._compute = concurrent.futures.ThreadPoolExecutor(1, "control-compute")
         if self.vo is not None:
             self.vo.start()
         try:
             await sched.run()
         finally:
+            if self._compute is not None:
+                # Not waited for: the safe stop below must not queue behind a re-plan. A step
+                # cancelled mid-update leaves its result unused, so no target goes out.
+                self._compute.shutdown(wait=False, cancel_futures=True)
             if self.vo is not None:
                 await self.vo.stop()
             try:
