@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 GOAL_RTF = {"with VO": 10.0, "no camera": 50.0}
 NO_VO_LIMIT = ["--set", "control.safety.vo_max_dropout_s=1000000"]
-IMPORT_FLOOR = "import numpy, scipy.optimize, cv2, canopen, can, mcap.writer, yaml"
+IMPORT_FLOOR = "import numpy, cv2, canopen, can, mcap.writer, yaml"
 
 
 def run_child(argv: list[str]) -> tuple[float, float, int]:
