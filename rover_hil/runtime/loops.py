@@ -4,7 +4,8 @@ absolute deadlines (t0 + k T) and records per-loop timing diagnostics.
 
 Two schedulers, one set of step functions:
 - RealtimeScheduler: wall clock (time.monotonic); each loop is its own asyncio task that
-  sleeps to its next absolute deadline; a deadline already missed by a whole period is
+  sleeps to its next absolute deadline (on a timerfd where Linux has one: asyncio.sleep
+  wakes up to 1 ms late, see timerfd.py); a deadline already missed by a whole period is
   skipped and counted as an overrun, never run in a burst.
 - LockstepScheduler: simulated clock; the loops run in one task in deadline order (the
   faster loop first at equal deadlines), as fast as the steps allow. With the simulator in
@@ -22,6 +23,8 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from rover_hil.runtime.timerfd import DeadlineTimer, open_timer
 
 StepFn = Callable[[int, float], Awaitable[None]]  # (cycle index k, run time t_s)
 
@@ -126,6 +129,15 @@ class RealtimeScheduler:
         return self.clock() - self.t0
 
     async def _run_loop(self, loop: Loop, max_time_s: float) -> None:
+        # A timerfd reads CLOCK_MONOTONIC: only for the real clock (tests inject their own).
+        timer = open_timer() if self.clock is time.monotonic else None
+        try:
+            await self._deadlines(loop, max_time_s, timer)
+        finally:
+            if timer is not None:
+                timer.close()
+
+    async def _deadlines(self, loop: Loop, max_time_s: float, timer: DeadlineTimer | None) -> None:
         k = 0
         while True:
             deadline = self.t0 + k * loop.period_s
@@ -133,7 +145,10 @@ class RealtimeScheduler:
                 raise StopRun
             delay = deadline - self.clock()
             if delay > 0:
-                await asyncio.sleep(delay)
+                if timer is not None:
+                    await timer.sleep_until(deadline)
+                else:
+                    await asyncio.sleep(delay)
                 # asyncio may wake a little early (timer granularity): never before the deadline.
                 while self.clock() < deadline:
                     await asyncio.sleep(0)

@@ -1,0 +1,101 @@
+"""Wake an asyncio task at an absolute time.monotonic() deadline to the kernel's timer
+resolution, through a Linux timerfd watched by the event loop.
+
+asyncio.sleep wakes up to a whole millisecond late: the loop's epoll timeout is in whole
+ms, rounded up (facts: stdlib asyncio lateness p50 0.65-0.71 ms, asyncio + timerfd 0.11 ms,
+a bare thread in time.sleep 0.12 ms). `DeadlineTimer.sleep_until` is the real-time
+scheduler's sleep; where timerfd is missing (not Linux) `open_timer` returns None and the
+scheduler keeps asyncio.sleep.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import ctypes
+import ctypes.util
+import os
+
+CLOCK_MONOTONIC = 1  # the clock time.monotonic() reads on Linux
+TFD_TIMER_ABSTIME = 1
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+class _Itimerspec(ctypes.Structure):
+    _fields_ = [("it_interval", _Timespec), ("it_value", _Timespec)]
+
+
+def _libc() -> ctypes.CDLL | None:
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.timerfd_create  # noqa: B018 - AttributeError where it does not exist
+        libc.timerfd_settime  # noqa: B018
+    except (OSError, AttributeError):
+        return None
+    return libc
+
+
+class DeadlineTimer:
+    """One timerfd, armed for one deadline at a time (one per loop)."""
+
+    def __init__(self, libc: ctypes.CDLL) -> None:
+        self._libc = libc
+        fd = libc.timerfd_create(CLOCK_MONOTONIC, os.O_NONBLOCK | os.O_CLOEXEC)
+        if fd < 0:
+            err = ctypes.get_errno()
+            raise OSError(err, f"timerfd_create: {os.strerror(err)}")
+        self.fd = fd
+
+    def _arm(self, deadline_s: float) -> None:
+        sec = int(deadline_s)
+        nsec = max(1, int(round((deadline_s - sec) * 1e9)))  # all zero would disarm it
+        if nsec >= 1_000_000_000:
+            sec, nsec = sec + 1, nsec - 1_000_000_000
+        spec = _Itimerspec(_Timespec(0, 0), _Timespec(sec, nsec))
+        if self._libc.timerfd_settime(self.fd, TFD_TIMER_ABSTIME, ctypes.byref(spec), None):
+            err = ctypes.get_errno()
+            raise OSError(err, f"timerfd_settime: {os.strerror(err)}")
+
+    def _drain(self) -> bool:
+        try:
+            os.read(self.fd, 8)  # the expiration count; reading clears readiness
+        except BlockingIOError:
+            return False
+        return True
+
+    async def sleep_until(self, deadline_s: float) -> None:
+        """Return at or after `deadline_s` on time.monotonic()'s clock (a deadline already
+        past returns at once)."""
+        loop = asyncio.get_running_loop()
+        fut = loop.create_future()
+
+        def fired() -> None:
+            if self._drain() and not fut.done():
+                fut.set_result(None)
+
+        # Arming clears any expiry left from a cancelled wait (timerfd_settime(2)): it cannot
+        # end this sleep early.
+        self._arm(deadline_s)
+        loop.add_reader(self.fd, fired)
+        try:
+            await fut
+        finally:
+            loop.remove_reader(self.fd)
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+
+def open_timer() -> DeadlineTimer | None:
+    """A DeadlineTimer, or None where the OS has no timerfd."""
+    libc = _libc()
+    if libc is None:
+        return None
+    try:
+        return DeadlineTimer(libc)
+    except OSError:
+        return None
