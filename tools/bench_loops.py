@@ -17,7 +17,10 @@ bridge's loops (started once the bridge has printed its first progress line, i.e
 bring-up), so the host's stalls (a shared VM: even a bare thread misses several % of its
 20 ms deadlines by a whole period) hit all three alike; run one after the other, the load of
 the other jobs on the machine drifted between the phases and the ratios swung 0.2x-3x. The
-baselines only sleep, so they take no CPU the bridge would need.
+baselines only sleep, so they take no CPU the bridge would need. A second bare-thread
+process runs beside them: the factor by which the two identical bare threads' p99 differ
+is printed as the run's noise floor, against which the bridge's ratio is read (p99 of 300
+control wake-ups is the third-worst one).
 
 Usage: .venv/bin/python tools/bench_loops.py [--duration S] [--quick] [--keep DIR]
 """
@@ -27,6 +30,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import subprocess
 import sys
 import tempfile
@@ -148,7 +152,7 @@ def bridge_with_baselines(duration_s: float, out: Path) -> tuple[dict, dict]:
     if not started.wait(BRING_UP_TIMEOUT_S):
         proc.kill()
         raise SystemExit(f"{' '.join(cmd)}: no progress within {BRING_UP_TIMEOUT_S:g} s")
-    base = run_baselines_child(duration_s) if proc.poll() is None else None
+    base = run_baselines_children(duration_s) if proc.poll() is None else None
     rc = proc.wait()
     reader.join(5.0)
     if rc not in (0, 1) or base is None:
@@ -166,11 +170,18 @@ def _bridge_figures(out: Path) -> dict:
     return res
 
 
-def run_baselines_child(duration_s: float) -> dict:
-    """The baselines in their own process, like the bridge (a fresh interpreter)."""
+def run_baselines_children(duration_s: float) -> dict:
+    """The baselines in their own process, like the bridge (a fresh interpreter), and a
+    second bare-thread process at the same time: how far two identical bare threads differ
+    in one run is the noise floor the bridge's ratio is read against."""
     cmd = [sys.executable, __file__, "--baselines-only", f"{duration_s:g}"]
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True)
-    return json.loads(p.stdout)
+    procs = [subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True) for _ in "ab"]
+    outs = [p.communicate()[0] for p in procs]
+    for p in procs:
+        if p.returncode != 0:
+            raise SystemExit(f"{' '.join(cmd)} failed ({p.returncode})")
+    a, b = (json.loads(o) for o in outs)
+    return {"thread": a["thread"], "asyncio": a["asyncio"], "thread_b": b["thread"]}
 
 
 def main() -> int:
@@ -197,7 +208,7 @@ def main() -> int:
             if busy is not None:
                 busy.kill()
                 busy.wait()
-        results[load] = {"thread": base["thread"], "asyncio": base["asyncio"], "bridge": br}
+        results[load] = {**base, "bridge": br}
     print(
         f"loop lateness [ms], real time, {dur:g} s per phase, baselines measured while the "
         f"bridge runs; bridge runs in {keep}"
@@ -215,6 +226,13 @@ def main() -> int:
                 )
             if br["p99"] > th["p99"]:
                 ok = False
+            tb = r["thread_b"][name]["p99"]
+            spread = max(tb / th["p99"], th["p99"] / tb) if min(tb, th["p99"]) > 0 else math.inf
+            verdict = "within" if br["p99"] <= th["p99"] * spread else "beyond"
+            print(
+                f"noise    {load:4s} {name:7s} p99: a second bare thread {tb:8.3f}, two bare "
+                f"threads differ {spread:5.2f}x: ours/thread {verdict} that spread"
+            )
             print(
                 f"overruns {load:4s} {name:7s}    : baseline thread {th['overruns']} of "
                 f"{th['cycles'] + th['overruns']}, asyncio {aio['overruns']} of "
