@@ -367,6 +367,7 @@ class _Bench:
     # ----------------------------------------------------------------- run
     async def run(self) -> dict:
         from drivers.can_bus import BusOpenError, open_bus
+        from rover_hil.runtime.session import start_far_end
 
         cfg = self.cfg
         sim = sim_bus = None
@@ -375,21 +376,12 @@ class _Bench:
             try:
                 bus = open_bus(cfg.bus)
                 buses.append(bus)
-                if self.sim_factory is not None:
-                    sim_bus = open_bus(cfg.bus)
             except BusOpenError as e:
                 raise UsageError(str(e)) from None
             if self.sim_factory is not None:
-                sim = self.sim_factory(
-                    cfg,
-                    sim_bus,
-                    slope_rad=math.radians(cfg.sim.plant.slope_deg),
-                    seed=cfg.sim.seed,
-                    faults=self.faults,
-                    pace_serial=False,
-                    camera_sinks=[],
+                sim, sim_bus = start_far_end(
+                    self.sim_factory, cfg, self.faults, pace_serial=False, camera_sinks=[]
                 )
-                sim.start()
             try:
                 await self._procedure(bus, buses)
             finally:

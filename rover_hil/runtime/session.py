@@ -55,6 +55,39 @@ def builtin_simulator() -> SimFactory:
     )
 
 
+def start_far_end(
+    factory: SimFactory,
+    cfg: Config,
+    faults: list[FaultSpec],
+    *,
+    pace_serial: bool,
+    camera_sinks: list[Callable[..., None]],
+) -> tuple[InProcessFarEnd, Any]:
+    """Open the far end's own bus and start the simulator on it, in this process; the
+    caller stops the simulator, then shuts the bus down. Used by `drive` and `bench`."""
+    from drivers.can_bus import BusOpenError, open_bus
+
+    try:
+        sim_bus = open_bus(cfg.bus)
+    except BusOpenError as e:
+        raise UsageError(str(e)) from None
+    try:
+        sim = factory(
+            cfg,
+            sim_bus,
+            slope_rad=math.radians(cfg.sim.plant.slope_deg),
+            seed=cfg.sim.seed,
+            faults=faults,
+            pace_serial=pace_serial,
+            camera_sinks=camera_sinks,
+        )
+        sim.start()
+    except BaseException:
+        sim_bus.shutdown()
+        raise
+    return sim, sim_bus
+
+
 class DriveSession:
     def __init__(
         self,
@@ -128,17 +161,13 @@ class DriveSession:
             if self.builtin_sim:
                 if self.camera:
                     camera = InProcessCamera()
-                sim_bus = open_bus(cfg.bus)
-                sim = builtin_simulator()(
+                sim, sim_bus = start_far_end(
+                    builtin_simulator(),
                     cfg,
-                    sim_bus,
-                    slope_rad=math.radians(cfg.sim.plant.slope_deg),
-                    seed=cfg.sim.seed,
-                    faults=self.faults,
+                    self.faults,
                     pace_serial=self.realtime,
                     camera_sinks=[camera.push] if camera is not None else [],
                 )
-                sim.start()
                 gyro_port, incl_port = sim.gyro_port, sim.inclinometer_port
             else:
                 gyro_port, incl_port = self._serial_ports(cfg)
