@@ -66,6 +66,11 @@ def main() -> int:
             ["tools/bench_sim.py"] + (["--quick"] if q else ["--full"]),
         ),
         (
+            "CAN cycle alone (a floor of the accelerated simulation)",
+            ["tools/bench_can.py"] + (["--cycles", "500", "--seconds", "2"] if q else []),
+        ),
+        ("Plant alone (the other floor)", ["tools/bench_plant.py"]),
+        (
             "Control compute per 5 Hz cycle",
             ["tools/bench_control.py"] + (["--cycles", "500"] if q else []),
         ),
