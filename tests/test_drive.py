@@ -210,6 +210,7 @@ def test_realtime_sensor_loop_runs_while_the_controller_computes(monkeypatch, tm
 
     sensor_steps = [0]
     during: list[int] = []
+    used: list[float] = []  # t_s of the estimate each update was given
     real_step = bridge_mod.Bridge._sensor_step
 
     async def counting_step(self, k: int, t: float) -> None:
@@ -224,6 +225,7 @@ def test_realtime_sensor_loop_runs_while_the_controller_computes(monkeypatch, tm
 
         def slow_update(est, path, dt):
             before = sensor_steps[0]
+            used.append(est.t_s)
             time.sleep(0.1)  # five sensor periods
             during.append(sensor_steps[0] - before)
             return update(est, path, dt)
@@ -239,6 +241,10 @@ def test_realtime_sensor_loop_runs_while_the_controller_computes(monkeypatch, tm
     assert len(during) >= 5
     # Inline, no sensor step could complete during an update: every entry would be 0.
     assert max(during) >= 2, during
+    # The log names the estimate the command came from, not a newer one (replay uses it).
+    # (The run may end during the last update: its command is never sent nor logged.)
+    logged = [m["estimate_t_s"] for m in read_run(out).topics["/controller"].messages]
+    assert len(used) - len(logged) in (0, 1) and logged == used[: len(logged)]
 
 
 def test_table_shows_sub_millimetre_errors() -> None:

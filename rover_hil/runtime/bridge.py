@@ -299,16 +299,17 @@ class Bridge:
             raise StopRun
 
     async def _control_step(self, k: int, t: float) -> None:
-        if self.est is None:
+        est = self.est  # this step's estimate: a sensor step may replace self.est meanwhile
+        if est is None:
             return
         if self._compute is None:
-            cmd = self.controller.update(self.est, self.path, self.control_period)
+            cmd = self.controller.update(est, self.path, self.control_period)
         else:
             # In real time the controller runs off the event loop: a feed-forward re-plan
             # takes tens of ms (46 ms measured), which inline would stall the 50 Hz loop.
             # The controller only reads the estimate it is given (immutable) and the path.
             cmd = await asyncio.get_running_loop().run_in_executor(
-                self._compute, self.controller.update, self.est, self.path, self.control_period
+                self._compute, self.controller.update, est, self.path, self.control_period
             )
         clamps = cmd.info.get("clamped", [])
         if clamps:
@@ -329,17 +330,17 @@ class Bridge:
             self.rec.log(
                 "/controller",
                 t,
-                {"mode": self.mode, "estimate_t_s": self.est.t_s, **_jsonable(cmd.info)},
+                {"mode": self.mode, "estimate_t_s": est.t_s, **_jsonable(cmd.info)},
             )
         if self.progress is not None and self.result.errors:
             _, le, th = self.result.errors[-1]
             self.progress(
                 {
                     "t_s": t,
-                    "s_m": self.path.closest(self.est.x_m, self.est.y_m).s_m,
+                    "s_m": self.path.closest(est.x_m, est.y_m).s_m,
                     "le_m": le,
                     "theta_e_deg": math.degrees(th),
-                    "slip": _list(self.est.wheel_slip_ratio),
+                    "slip": _list(est.wheel_slip_ratio),
                 }
             )
 
