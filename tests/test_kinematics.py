@@ -69,6 +69,18 @@ def test_one_wheel_slip_forms_equal_the_array_forms(a: float, b: float) -> None:
     assert abs(k.slip_angle_1(a, b) - ref) <= math.ulp(ref)
 
 
+@given(speeds, speeds, st.floats(-2, 2), st.floats(-1.5, 1.5))
+def test_one_wheel_velocity_equals_the_array_forms(vbx, vby, rate, delta) -> None:
+    """The estimator's per-wheel twist in the wheel frame is wheel_velocities_body then
+    to_wheel_frame (within the ulps by which numpy's and libm's cos/sin may differ)."""
+    offs = k.wheel_offsets_body(GEOM)
+    ax, ay = k.to_wheel_frame(k.wheel_velocities_body(vbx, vby, rate, GEOM), np.full(4, delta))
+    for i in range(4):
+        vx, vy = k.wheel_velocity_1(vbx, vby, rate, (offs[i, 0], offs[i, 1]), delta)
+        assert vx == pytest.approx(ax[i], rel=1e-14, abs=1e-15)
+        assert vy == pytest.approx(ay[i], rel=1e-14, abs=1e-15)
+
+
 def test_wheel_frame_of_straight_wheel_is_body_frame() -> None:
     vx, vy = k.to_wheel_frame(np.array([[1.0, 0.5]]), np.array([0.0]))
     assert (vx[0], vy[0]) == (1.0, 0.5)

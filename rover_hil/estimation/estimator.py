@@ -113,14 +113,12 @@ class Estimate:
 
 def _floats4(value: object, name: str) -> list[float]:
     """4 finite floats (a new list: the estimate must not alias the caller's array)."""
-    try:
-        vals = value.tolist() if isinstance(value, np.ndarray) else list(value)  # type: ignore[call-overload]
-        ok = len(vals) == 4
-        if ok:
-            vals = [float(v) for v in vals]
+    try:  # a nested or non-numeric element fails float(): not 4 values either
+        items = value.tolist() if isinstance(value, np.ndarray) else value
+        vals: list[float] | None = [float(v) for v in items]  # type: ignore[union-attr]
     except (TypeError, ValueError):
-        ok = False
-    if not ok:
+        vals = None
+    if vals is None or len(vals) != 4:
         shape = np.shape(value)
         raise ValueError(f"sensor frame {name}: must have 4 values (got shape {shape})")
     if not all(math.isfinite(v) for v in vals):
@@ -275,11 +273,10 @@ class Estimator:
         vbx, vby, w = self._vx, self._vy, self._rate
         speed = math.hypot(vbx, vby)
         # Each wheel's velocity of the rigid twist (v + w x r_i), in its steered frame.
-        wv: list[tuple[float, float]] = []
-        for (ox, oy), d in zip(self._offsets, steer, strict=True):
-            bx, by = vbx - w * oy, vby + w * ox
-            c, sn = math.cos(d), math.sin(d)
-            wv.append((c * bx + sn * by, -sn * bx + c * by))
+        wv = [
+            kinematics.wheel_velocity_1(vbx, vby, w, off, d)
+            for off, d in zip(self._offsets, steer, strict=True)
+        ]
         thr = p.standstill_speed_m_s
         if stale:
             pass  # slips frozen: they are what the dead reckoning assumes

@@ -102,6 +102,16 @@ def slip_angle_1(vx: float, vy: float, eps: float = LOW_SPEED_M_S) -> float:
     return math.atan(vy / _reg_1(vx, eps))
 
 
+def wheel_velocity_1(
+    vbx: float, vby: float, yaw_rate: float, offset: tuple[float, float], delta: float
+) -> tuple[float, float]:
+    """wheel_velocities_body then to_wheel_frame for one wheel at body-frame `offset` with
+    steering angle `delta`: its (vx, vy) in its steered frame."""
+    bx, by = vbx - yaw_rate * offset[1], vby + yaw_rate * offset[0]
+    c, s = math.cos(delta), math.sin(delta)
+    return c * bx + s * by, -s * bx + c * by
+
+
 def roll_pitch_on_slope(slope_rad: float, yaw_rad: float) -> tuple[float, float]:
     """What the two inclinometers read on a plane slope (each axis measured on its own).
 
