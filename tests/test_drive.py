@@ -350,3 +350,29 @@ def test_signal_stops_safely_and_finalises_every_file(sig: signal.Signals, tmp_p
     assert len(data.topics["/rover/pose"].messages) > 50
     assert (out / "can.log").stat().st_size > 0
     assert "exit: signal" in stdout
+
+
+def test_a_simulator_that_fails_to_start_leaves_no_bus_open(monkeypatch) -> None:
+    """start_far_end (drive and bench): the far end's bus is shut if the simulator cannot
+    be built or started, and the error reaches the caller unchanged."""
+    from drivers import can_bus
+    from rover_hil import config as config_mod
+    from rover_hil.runtime.session import start_far_end
+
+    opened = []
+    real_open = can_bus.open_bus
+
+    def recording_open(bus_cfg, **kw):
+        bus = real_open(bus_cfg, **kw)
+        opened.append(bus)
+        return bus
+
+    monkeypatch.setattr(can_bus, "open_bus", recording_open)
+
+    def failing_factory(*args, **kwargs):
+        raise RuntimeError("simulator broke")
+
+    cfg = config_mod.load()
+    with pytest.raises(RuntimeError, match="simulator broke"):
+        start_far_end(failing_factory, cfg, [], pace_serial=False, camera_sinks=[])
+    assert len(opened) == 1 and opened[0]._is_shutdown
