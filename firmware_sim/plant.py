@@ -53,6 +53,9 @@ _LIFT_OFF_SHARE = 0.02
 # Largest change of a wheel's slip ratio and slip angle [rad] one Newton iterate may make.
 _INV_DSLIP = 1 / 0.25
 _INV_DBETA = 1 / 0.25
+# Rows of G stacked for the 12-state Jacobian: (gx; gx) and (gy; gy).
+_ROWS_XX = np.array([0, 1, 2, 3, 0, 1, 2, 3])
+_ROWS_YY = _ROWS_XX + 4
 
 
 def _solve3(a: tuple, b: tuple) -> tuple[float, float, float]:
@@ -133,6 +136,11 @@ class RoverPlant:
 
         r = kinematics.wheel_offsets_body(g)
         self._rx, self._ry = r[:, 0].copy(), r[:, 1].copy()
+        self._rxy = list(zip(self._rx.tolist(), self._ry.tolist(), strict=True))
+        # The load balance's constants, as Python floats (the per-substep work is float math).
+        self._lr, self._dR = g.lr_m, g.dR_m
+        self._axle_base, self._track = g.lf_m + g.lr_m, g.dL_m + g.dR_m
+        self._stuck_any = False
 
         st = state if state is not None else PlantState()
         self._q = np.array([st.vbx_m_s, st.vby_m_s, st.yaw_rate_rad_s], dtype=float)
@@ -157,14 +165,20 @@ class RoverPlant:
         """Steering and wheel rims' speeds are constant over one step(): precompute the map G
         from the body twist (vbx, vby, w) to each wheel's wheel-frame velocity."""
         self._delta = delta
-        self._rw = np.where(self._stuck, 0.0, rw)
-        c, s = np.cos(delta), np.sin(delta)
-        rx, ry = self._rx, self._ry
-        self._gx = np.column_stack([c, s, -c * ry + s * rx])  # (4, 3): vx_i = gx_i . q
-        self._gy = np.column_stack([-s, c, s * ry + c * rx])  # (4, 3): vy_i = gy_i . q
-        self._g8 = np.concatenate((self._gx, self._gy))  # (8, 3): (vx; vy) = g8 q
-        self._gxx = np.concatenate((self._gx, self._gx))
-        self._gyy = np.concatenate((self._gy, self._gy))
+        self._rw = np.where(self._stuck, 0.0, rw) if self._stuck_any else rw
+        # Rows of G in Python floats, one array at the end: the same products and sums as the
+        # element-wise numpy expressions, without a dozen small-array calls per substep.
+        gx: list[float] = []
+        gy: list[float] = []
+        for c, s, (rx, ry) in zip(
+            np.cos(delta).tolist(), np.sin(delta).tolist(), self._rxy, strict=True
+        ):
+            gx += (c, s, -c * ry + s * rx)  # vx_i = gx_i . q
+            gy += (-s, c, s * ry + c * rx)  # vy_i = gy_i . q
+        g8 = np.array(gx + gy).reshape(8, 3)  # (vx; vy) = g8 q
+        self._g8 = g8
+        self._gx, self._gy = g8[:4], g8[4:]
+        self._gxx, self._gyy = g8[_ROWS_XX], g8[_ROWS_YY]
         self._rw_changed()
 
     def _rw_changed(self) -> None:
@@ -192,6 +206,7 @@ class RoverPlant:
         if not 0 <= index < 4:
             raise ValueError(f"stuck wheel index: must be 0..3 (got {index})")
         self._stuck[index] = bool(stuck)
+        self._stuck_any = bool(self._stuck.any())
         self._rw = np.where(self._stuck, 0.0, self._rw)
         self._rw_changed()
 
@@ -207,9 +222,8 @@ class RoverPlant:
         each wheel Nz x its axle share x its side share, the factorisation of
         rover_hil.physics.loads.normal_loads (which this equals at rest, any heading)."""
         fx, fy = self._f_sum
-        g = self._rover.geometry
-        front = (g.lr_m - self._h * fx / self._nz) / (g.lf_m + g.lr_m)
-        left = (g.dR_m - self._h * fy / self._nz) / (g.dL_m + g.dR_m)
+        front = (self._lr - self._h * fx / self._nz) / self._axle_base
+        left = (self._dR - self._h * fy / self._nz) / self._track
         # A share outside [0, 1] is a wheel pair lifting off (tipping): clamp, carry nothing.
         front = min(max(front, 0.0), 1.0)
         left = min(max(left, 0.0), 1.0)
@@ -255,8 +269,8 @@ class RoverPlant:
     def _substep(self, dt: float) -> None:
         q_n = self._q
         q = q_n
-        m = self._m
-        mi = self._mass_diag
+        m, iz = self._m, self._iz
+        vbx_n, vby_n, w_n = q_n.tolist()
         g8 = self._g8
         eps, tol = self._eps, self._tol
         sy, cy = math.sin(self._yaw), math.cos(self._yaw)
@@ -296,37 +310,45 @@ class RoverPlant:
             vbx, vby, w = q.tolist()
             qw = q_w.tolist()
             rhs = (
-                dt * (qw[0] + gx_ + m * w * vby) - m * (vbx - q_n[0]),
-                dt * (qw[1] + gy_ - m * w * vbx) - m * (vby - q_n[1]),
-                dt * qw[2] - mi[2] * (w - q_n[2]),
+                dt * (qw[0] + gx_ + m * w * vby) - m * (vbx - vbx_n),
+                dt * (qw[1] + gy_ - m * w * vbx) - m * (vby - vby_n),
+                dt * qw[2] - iz * (w - w_n),
             )
             dtm = dt * m
             lhs = (
-                (mi[0] - dt * j[0][0], -dt * j[0][1] - dtm * w, -dt * j[0][2] - dtm * vby),
-                (-dt * j[1][0] + dtm * w, mi[1] - dt * j[1][1], -dt * j[1][2] + dtm * vbx),
-                (-dt * j[2][0], -dt * j[2][1], mi[2] - dt * j[2][2]),
+                (m - dt * j[0][0], -dt * j[0][1] - dtm * w, -dt * j[0][2] - dtm * vby),
+                (-dt * j[1][0] + dtm * w, m - dt * j[1][1], -dt * j[1][2] + dtm * vbx),
+                (-dt * j[2][0], -dt * j[2][1], iz - dt * j[2][2]),
             )
             step = np.array(_solve3(lhs, rhs))
             dv = g8 @ step
-            dvy = dv[4:]
             # Globalisation (Newton alone cycles across the knees of the force curves):
             # at most 1/_INV_DSLIP of slip ratio and 1/_INV_DBETA rad of slip angle per
             # iterate, and a stop at a lateral sign change that starts where the side force is
-            # saturated
-            # (stick-slip, as in Drake's TAMSI solver); the next iterate linearises there.
-            absdv = np.abs(dv)
-            vy1 = vy + dvy
-            vxa = np.maximum(np.abs(vx), eps)
-            cross = (vy * vy1 < 0) & (np.abs(vy) > _LATERAL_LINEAR * vxa)
-            if not cross.any():
-                if bool((absdv <= tol * np.concatenate((scale, scale))).all()):
+            # saturated (stick-slip, as in Drake's TAMSI solver); the next iterate linearises
+            # there. The tests of the common case (no sign change, converged) are float
+            # comparisons of 8 values, so they run on Python floats.
+            dvl = dv.tolist()
+            vxl, vyl = v8.tolist()[:4], v8.tolist()[4:]
+            dvyl = dvl[4:]
+            cross = [
+                vyi * (vyi + dvyi) < 0 and abs(vyi) > _LATERAL_LINEAR * max(abs(vxi), eps)
+                for vxi, vyi, dvyi in zip(vxl, vyl, dvyl, strict=True)
+            ]
+            if not any(cross):
+                scl = scale.tolist()
+                if all(abs(d) <= tol * si for d, si in zip(dvl, scl + scl, strict=True)):
                     q = q + step
                     break  # converged (the common case: one iterate)
+                vxa = np.maximum(np.abs(vx), eps)
                 w8 = np.concatenate((_INV_DSLIP / scale, _INV_DBETA * vxa / (vxa * vxa + vy * vy)))
-                ratio = float((absdv * w8).max())
+                ratio = float((np.abs(dv) * w8).max())
                 alpha = 1.0 / ratio if ratio > 1.0 else 1.0
             else:
-                alpha = min(1.0, float((np.abs(vy) / absdv[4:])[cross].min()))
+                alpha = min(
+                    1.0,
+                    min(abs(vyi) / abs(d) for vyi, d, c in zip(vyl, dvyl, cross, strict=True) if c),
+                )
             step = alpha * step
             q = q + step
         self._iterations = it
@@ -347,7 +369,7 @@ class RoverPlant:
         self._yaw += dt * w
         self._t += dt
         # Load transfer for the next substep from the wheel forces that acted in this one.
-        self._f_sum = (float(q_eff[0]), float(q_eff[1]))
+        self._f_sum = tuple(q_eff.tolist()[:2])
         self._loads = self._compute_loads()
 
     def step(self, dt: float, steering_rad: np.ndarray, wheel_rate_rad_s: np.ndarray) -> None:
@@ -358,7 +380,7 @@ class RoverPlant:
         delta = np.asarray(steering_rad, dtype=float)
         rate = np.asarray(wheel_rate_rad_s, dtype=float)
         for name, arr in (("steering_rad", delta), ("wheel_rate_rad_s", rate)):
-            if arr.shape != (4,) or not np.isfinite(arr).all():
+            if arr.shape != (4,) or not all(map(math.isfinite, arr.tolist())):
                 raise ValueError(f"plant step {name}: must be 4 finite values (got {arr!r})")
         self._set_inputs(delta.copy(), self._radius * rate)
         if dt == 0:
@@ -371,7 +393,7 @@ class RoverPlant:
     # ------------------------------------------------------------------ outputs
     @property
     def state(self) -> PlantState:
-        vbx, vby, w = (float(v) for v in self._q)
+        vbx, vby, w = self._q.tolist()
         return PlantState(self._x, self._y, self._yaw, vbx, vby, w)
 
     @property
