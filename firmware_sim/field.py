@@ -26,7 +26,7 @@ import numpy as np
 from rover_hil.config import Config
 from rover_hil.lut_cache import load_or_build_table
 from rover_hil.physics import kinematics
-from rover_hil.physics.lut import WheelForceTable
+from rover_hil.physics.lut import RegularGrid, WheelForceTable, outside_load_range
 from rover_hil.sections import SoilConfig, Wheel
 from rover_hil.sim_sections import FieldWheels, SoilFieldModel, TerrainModel
 
@@ -95,8 +95,9 @@ def packing_levels(model: SoilFieldModel) -> np.ndarray:
 
 class PackedForceTable:
     """Wheel-force tables of one soil at several packings z, evaluated by linear
-    interpolation in z and the trilinear one of rover_hil.physics.lut within each (one
-    gather of 16 corners). Outside the z range the end table holds."""
+    interpolation in z and the trilinear one of rover_hil.physics.lut within each: one
+    4-D rover_hil.physics.lut.RegularGrid (one gather of 16 corners). Outside the z range
+    the end table holds."""
 
     def __init__(self, z_levels: np.ndarray, tables: list[WheelForceTable]) -> None:
         z = np.asarray(z_levels, dtype=float)
@@ -110,25 +111,21 @@ class PackedForceTable:
         self.load_lo, self.load_hi = next(iter(ranges))
         v = np.stack([t.values for t in tables])  # (nz, nW, ns, nb, 4)
         nz, nw, ns, nb, _ = v.shape
-        self._flat = v.reshape(-1, 4)
-        col = (4, 1)
+        # Axes z, sqrt(W), s, sqrt(|beta|), as the single table's with z in front.
         sq_lo, sq_hi = math.sqrt(self.load_lo), math.sqrt(self.load_hi)
-        self._lo = np.array([z[0], self.load_lo, -1.0, 0.0]).reshape(col)
-        self._hi = np.array([z[-1], sq_hi, 1.0, math.sqrt(_HALF_PI)]).reshape(col)
-        self._origin = np.array([z[0], sq_lo, -1.0, 0.0]).reshape(col)
-        steps = [
-            (z[-1] - z[0]) / (nz - 1),
-            (sq_hi - sq_lo) / (nw - 1),
-            2.0 / (ns - 1),
-            math.sqrt(_HALF_PI) / (nb - 1),
-        ]
-        self._inv_step = (1.0 / np.array(steps)).reshape(col)
-        self._max_cell = np.array([nz - 2, nw - 2, ns - 2, nb - 2]).reshape(col)
-        self._strides = np.array([nw * ns * nb, ns * nb, nb, 1])
-        corners = np.array(
-            [(a, b, c, d) for a in (0, 1) for b in (0, 1) for c in (0, 1) for d in (0, 1)]
+        self._grid = RegularGrid(
+            v,
+            clip_lo=[z[0], self.load_lo, -1.0, 0.0],
+            clip_hi=[z[-1], sq_hi, 1.0, math.sqrt(_HALF_PI)],
+            origin=[z[0], sq_lo, -1.0, 0.0],
+            steps=[
+                (z[-1] - z[0]) / (nz - 1),
+                (sq_hi - sq_lo) / (nw - 1),
+                2.0 / (ns - 1),
+                math.sqrt(_HALF_PI) / (nb - 1),
+            ],
+            sqrt_axes=slice(1, None, 2),
         )
-        self._offsets = corners @ self._strides
 
     @classmethod
     def build(
@@ -150,26 +147,8 @@ class PackedForceTable:
         c[1] = w
         c[2] = slip_ratio
         np.abs(b, out=c[3])
-        np.maximum(c, self._lo, out=c)
-        c[1::2] = np.sqrt(c[1::2])
-        np.minimum(c, self._hi, out=c)
-        c -= self._origin
-        c *= self._inv_step
-        idx = np.minimum(c.astype(np.intp), self._max_cell)
-        frac = c - idx
-        corner = self._flat[(self._strides @ idx)[:, None] + self._offsets]  # (N, 16, 4)
-        t = np.stack([1.0 - frac, frac])  # (2, 4, N)
-        wgt = (
-            t[:, None, None, None, 0]
-            * t[None, :, None, None, 1]
-            * t[None, None, :, None, 2]
-            * t[None, None, None, :, 3]
-        ).reshape(16, -1)
-        out = np.einsum("cn,ncq->qn", wgt, corner)
-        scale = np.maximum(w, 0.0) / np.minimum(np.maximum(w, self.load_lo), self.load_hi)
-        out *= scale
-        out[2] /= np.maximum(scale, 1.0)  # sinkage held above the load range
-        out[1] *= np.sign(b)
+        out = self._grid(c)
+        outside_load_range(out, w, b, self.load_lo, self.load_hi)
         return out[0], out[1], out[2], out[3]
 
 

@@ -16,6 +16,8 @@ overhead dominates; this evaluation is ~20 numpy operations (tools/bench_terrame
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -33,8 +35,70 @@ DEFAULT_N_BETA = 41
 DEFAULT_LOAD_RANGE_N = (2.0, 120.0)
 _HALF_PI = np.pi / 2
 
-# Corner offsets of a cell in (load, slip, u) index space, in the order of the weights below.
-_CORNERS = np.array([(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)])
+
+class RegularGrid:
+    """Multilinear interpolation of per-node value vectors on a regular grid of d axes,
+    shared by this module's table and the field's packed tables (firmware_sim.field).
+
+    An axis may be regular in the square root of its coordinate (`sqrt_axes`, a slice of
+    the axes). Coordinates are clipped to the grid: below at `clip_lo` (before the square
+    root), above at `clip_hi` (in axis units). Written for small batches (the simulator's
+    4 or 12 wheel states): every step works on one (d, N) array so that the number of numpy
+    calls stays small whatever d is."""
+
+    def __init__(
+        self,
+        values: np.ndarray,
+        clip_lo: list[float],
+        clip_hi: list[float],
+        origin: list[float],
+        steps: list[float],
+        sqrt_axes: slice,
+    ) -> None:
+        shape = values.shape[:-1]
+        d = len(shape)
+        self._flat = values.reshape(-1, values.shape[-1])
+        col = (d, 1)
+        self._clip_lo = np.array(clip_lo, dtype=float).reshape(col)
+        self._clip_hi = np.array(clip_hi, dtype=float).reshape(col)
+        self._origin = np.array(origin, dtype=float).reshape(col)
+        self._inv_step = (1.0 / np.array(steps, dtype=float)).reshape(col)
+        self._max_cell = np.array([n - 2 for n in shape]).reshape(col)
+        self._strides = np.array([math.prod(shape[k + 1 :]) for k in range(d)])
+        corners = np.array(list(itertools.product((0, 1), repeat=d)))
+        self._offsets = corners @ self._strides  # in the order of the weights' corners
+        self._sqrt = sqrt_axes
+        self._n_corners = 2**d
+
+    def __call__(self, c: np.ndarray) -> np.ndarray:
+        """Interpolated values, shape (q, N), at the N points c (d, N), which are overwritten."""
+        np.maximum(c, self._clip_lo, out=c)
+        sq = self._sqrt
+        c[sq] = np.sqrt(c[sq])
+        np.minimum(c, self._clip_hi, out=c)
+        c -= self._origin
+        c *= self._inv_step
+        idx = np.minimum(c.astype(np.intp), self._max_cell)
+        # Weights (1 - frac, frac) per axis, their products over the axes in axis order.
+        t = np.empty((2, *c.shape))
+        frac = np.subtract(c, idx, out=t[1])
+        np.subtract(1.0, frac, out=t[0])
+        wgt = t[:, 0]
+        for k in range(1, c.shape[0]):
+            wgt = wgt[..., None, :] * t[:, k]  # (2, ..., 2, N)
+        corner = self._flat.take((self._strides @ idx)[:, None] + self._offsets, axis=0)
+        return np.einsum("cn,ncq->qn", wgt.reshape(self._n_corners, -1), corner)
+
+
+def outside_load_range(
+    out: np.ndarray, load: np.ndarray, slip_angle: np.ndarray, lo: float, hi: float
+) -> None:
+    """The table conventions of the module docstring, in place on interpolated (fx, fy,
+    sinkage, torque) rows: loads outside [lo, hi] and the odd symmetry of fy in beta."""
+    scale = np.maximum(load, 0.0) / np.minimum(np.maximum(load, lo), hi)
+    out *= scale
+    out[2] /= np.maximum(scale, 1.0)  # sinkage held above the range, scaled below it
+    out[1] *= np.sign(slip_angle)
 
 
 class TableForces(NamedTuple):
@@ -61,20 +125,17 @@ class WheelForceTable:
         v.setflags(write=False)
         object.__setattr__(self, "values", v)
         nw, ns, nb, _ = v.shape
-        object.__setattr__(self, "_flat", v.reshape(-1, 4))
-        # Per axis (sqrt W, s, sqrt |beta|): clip bounds before the sqrt, origin, 1/step.
+        # Axes sqrt(W), s, sqrt(|beta|); clipped to the table.
         sq_lo, sq_hi = np.sqrt(self.load_lo), np.sqrt(self.load_hi)
-        col = (3, 1)
-        object.__setattr__(self, "_clip_lo", np.array([self.load_lo, -1.0, 0.0]).reshape(col))
-        hi = np.array([sq_hi, 1.0, np.sqrt(_HALF_PI)]).reshape(col)
-        object.__setattr__(self, "_clip_hi", hi)
-        object.__setattr__(self, "_origin", np.array([sq_lo, -1.0, 0.0]).reshape(col))
-        steps = np.array([(sq_hi - sq_lo) / (nw - 1), 2.0 / (ns - 1), np.sqrt(_HALF_PI) / (nb - 1)])
-        object.__setattr__(self, "_inv_step", (1.0 / steps).reshape(col))
-        object.__setattr__(self, "_max_cell", np.array([nw - 2, ns - 2, nb - 2]).reshape(col))
-        object.__setattr__(self, "_strides", np.array([ns * nb, nb, 1]))
-        offs = (_CORNERS[:, 0] * ns + _CORNERS[:, 1]) * nb + _CORNERS[:, 2]
-        object.__setattr__(self, "_offsets", offs)
+        grid = RegularGrid(
+            v,
+            clip_lo=[self.load_lo, -1.0, 0.0],
+            clip_hi=[sq_hi, 1.0, np.sqrt(_HALF_PI)],
+            origin=[sq_lo, -1.0, 0.0],
+            steps=[(sq_hi - sq_lo) / (nw - 1), 2.0 / (ns - 1), np.sqrt(_HALF_PI) / (nb - 1)],
+            sqrt_axes=slice(0, None, 2),
+        )
+        object.__setattr__(self, "_grid", grid)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -130,10 +191,7 @@ class WheelForceTable:
         return cls(float(lr[0]), float(lr[1]), np.asarray(arrays["values"], dtype=float))
 
     def evaluate(self, load_n, slip_ratio, slip_angle_rad) -> TableForces:
-        """Trilinear interpolation; inputs broadcast, outputs have their broadcast shape.
-
-        Written for small batches (the simulator's 4 wheels): every step works on one
-        (3, N) coordinate array so the number of numpy calls stays small."""
+        """Trilinear interpolation; inputs broadcast, outputs have their broadcast shape."""
         w = np.asarray(load_n, dtype=float)
         s = np.asarray(slip_ratio, dtype=float)
         b = np.asarray(slip_angle_rad, dtype=float)
@@ -145,25 +203,10 @@ class WheelForceTable:
         c = np.empty((3, w.size))
         c[0] = w.reshape(-1)
         c[1] = s.reshape(-1)
-        np.abs(b.reshape(-1), out=c[2])
-        # Axis coordinates: sqrt(W), s, sqrt(|beta|); clipped to the table, then to index units.
-        np.maximum(c, self._clip_lo, out=c)
-        c[0::2] = np.sqrt(c[0::2])
-        np.minimum(c, self._clip_hi, out=c)
-        c -= self._origin
-        c *= self._inv_step
-        idx = np.minimum(c.astype(np.intp), self._max_cell)
-        frac = c - idx
-        corner = self._flat[(self._strides @ idx)[:, None] + self._offsets]  # (N, 8, 4)
-        wt = np.stack([1.0 - frac, frac])  # (2, 3, N)
-        wgt = (wt[:, 0, None, None] * wt[None, :, 1, None] * wt[None, None, :, 2]).reshape(8, -1)
-        out = np.einsum("cn,ncq->qn", wgt, corner)
-
-        # Load outside the table (module docstring) and odd symmetry of fy.
-        wf = w.reshape(-1)
-        scale = np.maximum(wf, 0.0) / np.minimum(np.maximum(wf, self.load_lo), self.load_hi)
-        out[:3] *= scale
-        out[3] *= scale
-        out[2] /= np.maximum(scale, 1.0)  # sinkage held above the range, scaled below it
-        out[1] *= np.sign(b).reshape(-1)
+        bf = b.reshape(-1)
+        np.abs(bf, out=c[2])
+        out = self._grid(c)
+        outside_load_range(out, w.reshape(-1), bf, self.load_lo, self.load_hi)
+        if len(shape) == 1:
+            return TableForces(out[0], out[1], out[2], out[3])
         return TableForces(*(q.reshape(shape) for q in out))
