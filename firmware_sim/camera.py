@@ -27,7 +27,7 @@ import threading
 import zlib
 from collections import OrderedDict
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -210,6 +210,49 @@ class CameraRenderer:
         self._origin = (0, 0)  # texture (col, row) of the mosaic's pixel (0, 0)
         # Half-diagonal of the view, plus room for a blur kernel and interpolation.
         self._reach = 0.5 * math.hypot(self.width, self.height) + 4
+        # The sensor noise of a frame depends on its seq alone, so the noise of the next frame
+        # is drawn ahead in a worker thread (prefetch_noise; OpenCV and numpy release the GIL
+        # while they draw) and off the render's critical path in lockstep. Same seed, same
+        # draws, in whichever thread: the frames are the same.
+        self._noise_pool: ThreadPoolExecutor | None = None
+        self._noise_ahead: dict[int, Future] = {}
+
+    def _frame_noise(self, seq: int) -> object:
+        """The random draws of frame `seq`: the ideal camera's int16 read noise (cv2's RNG is
+        thread-local; seeding it per frame makes the noise reproducible), or the field
+        camera's (gain draw, float32 read noise) of its per-frame numpy stream."""
+        if self.errors is None:
+            cv2.setRNGSeed((self.sim.texture_seed * 1_000_003 + seq) & 0x7FFFFFFF)
+            n = np.empty((self.height, self.width), np.int16)
+            cv2.randn(n, 0.0, self.sim.noise_dn)
+            return n
+        rng = np.random.default_rng([self.errors.seed, seq])
+        gain = float(rng.standard_normal())
+        noise = None
+        if self.sim.noise_dn > 0:
+            noise = rng.standard_normal((self.height, self.width), dtype=np.float32)
+        return gain, noise
+
+    def _noise(self, seq: int) -> object:
+        ahead = self._noise_ahead.pop(seq, None)
+        return ahead.result() if ahead is not None else self._frame_noise(seq)
+
+    def prefetch_noise(self, seq: int) -> None:
+        """Start drawing frame `seq`'s noise in the background (CameraSim: the next frame)."""
+        if self.errors is None and self.sim.noise_dn <= 0:
+            return
+        for stale in [k for k in self._noise_ahead if k < seq]:
+            self._noise_ahead.pop(stale).cancel()
+        if seq not in self._noise_ahead:
+            if self._noise_pool is None:
+                self._noise_pool = ThreadPoolExecutor(1, thread_name_prefix="camera-noise")
+            self._noise_ahead[seq] = self._noise_pool.submit(self._frame_noise, seq)
+
+    def close(self) -> None:
+        """Stop the background threads (tile prefetch, noise ahead)."""
+        self.texture.close()
+        if self._noise_pool is not None:
+            self._noise_pool.shutdown(wait=False, cancel_futures=True)
 
     def _ensure_mosaic(self, col: float, row: float, extra: float) -> None:
         """Keep a cached texture mosaic covering the view; rebuilt only when the view leaves it."""
@@ -292,11 +335,7 @@ class CameraRenderer:
             # Ground points move in the image at (-vbx, +vby) / px per second.
             img = cv2.filter2D(img, -1, _line_kernel(-vbx_m_s, vby_m_s, blur_px))
         if self.sim.noise_dn > 0:
-            # cv2's RNG is thread-local; seeding it per frame makes the noise reproducible.
-            cv2.setRNGSeed((self.sim.texture_seed * 1_000_003 + seq) & 0x7FFFFFFF)
-            n = np.empty(img.shape, np.int16)
-            cv2.randn(n, 0.0, self.sim.noise_dn)
-            img = cv2.add(img, n, dtype=cv2.CV_8U)
+            img = cv2.add(img, self._noise(seq), dtype=cv2.CV_8U)
         return img
 
     def _render_field(
@@ -331,11 +370,11 @@ class CameraRenderer:
             f = cv2.GaussianBlur(f, (0, 0), sigma)
         if blur_px > 0.5:
             f = cv2.filter2D(f, -1, _line_kernel(-vcx, vcy, blur_px))
-        rng = np.random.default_rng([e.seed, seq])
-        gain = 1.0 + e.gain_flicker_sd * float(rng.standard_normal())
+        gain_draw, noise = self._noise(seq)
+        gain = 1.0 + e.gain_flicker_sd * gain_draw
         f *= gain * self._vignetting()
-        if sim.noise_dn > 0:
-            f += rng.standard_normal(f.shape, dtype=np.float32) * np.float32(sim.noise_dn)
+        if noise is not None:
+            f += noise * np.float32(sim.noise_dn)
         return np.clip(f + 0.5, 0, 255).astype(np.uint8)
 
     def _vignetting(self) -> np.ndarray:
@@ -420,6 +459,7 @@ class CameraSim:
             vbx, vby = c * vx_m_s + s * vy_m_s, -s * vx_m_s + c * vy_m_s
             self.seq += 1
             img = self.renderer.render(x, y, yaw, vbx, vby, self.seq, self.low_texture)
+            self.renderer.prefetch_noise(self.seq + 1)
             for sink in self.sinks:
                 sink(img, tf, self.seq)
             out.append((img, tf, self.seq))

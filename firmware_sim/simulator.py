@@ -162,7 +162,7 @@ class SimRig:
         self.gyro_link.close()
         self.incl_link.close()
         if self.camera is not None:
-            self.camera.renderer.texture.close()  # its tile prefetch thread
+            self.camera.renderer.close()  # its tile prefetch and noise threads
 
     # ------------------------------------------------------------------ lockstep
     def _on_sync(self) -> None:
