@@ -141,6 +141,7 @@ class RoverPlant:
         self._lr, self._dR = g.lr_m, g.dR_m
         self._axle_base, self._track = g.lf_m + g.lr_m, g.dL_m + g.dR_m
         self._stuck_any = False
+        self._g_key = b""  # the steering angles G was last built for (their bytes)
 
         st = state if state is not None else PlantState()
         self._q = np.array([st.vbx_m_s, st.vby_m_s, st.yaw_rate_rad_s], dtype=float)
@@ -166,6 +167,13 @@ class RoverPlant:
         from the body twist (vbx, vby, w) to each wheel's wheel-frame velocity."""
         self._delta = delta
         self._rw = np.where(self._stuck, 0.0, rw) if self._stuck_any else rw
+        key = delta.tobytes()
+        if key != self._g_key:  # G depends on the steering alone, which often holds still
+            self._g_key = key
+            self._set_g(delta)
+        self._rw_changed()
+
+    def _set_g(self, delta: np.ndarray) -> None:
         # Rows of G in Python floats, one array at the end: the same products and sums as the
         # element-wise numpy expressions, without a dozen small-array calls per substep.
         gx: list[float] = []
@@ -179,7 +187,6 @@ class RoverPlant:
         self._g8 = g8
         self._gx, self._gy = g8[:4], g8[4:]
         self._gxx, self._gyy = g8[_ROWS_XX], g8[_ROWS_YY]
-        self._rw_changed()
 
     def _rw_changed(self) -> None:
         self._jac: np.ndarray | None = None  # inputs changed: the Jacobian must be rebuilt
@@ -244,23 +251,24 @@ class RoverPlant:
         4 wheel states, or 12 (the 4 and two finite-difference perturbations). Returns
         (fx, fy, sinkage, torque)."""
         n = vx.shape[0]
-        rw = self._rw3[:n]
+        full = n == 12
+        rw = self._rw3 if full else self._rw3[:n]
         eps = self._eps
         # The wheel model describes a wheel rolling forwards. A wheel whose dominant speed
         # (the denominator of eq 12) is negative is the same wheel turned by 180 deg:
         # evaluate it mirrored (both slips are invariant) and turn its forces back.
         # The slips are those of kinematics.slip_ratio / slip_angle (eps = this plant's
         # low-speed scale), fused with the mirror sign for speed; a test checks the identity.
-        absrw = self._absrw3[:n]
+        absrw = self._absrw3 if full else self._absrw3[:n]
         absvx = np.abs(vx)
         absden = np.maximum(absrw, absvx)
         sign = np.where(np.where(absrw >= absvx, rw, vx) < 0, -1.0, 1.0)
         s = np.minimum(np.maximum((rw - vx) / (sign * np.maximum(absden, eps)), -1.0), 1.0)
         beta = np.arctan(sign * vy / np.maximum(absvx, eps))
-        out = self._model(self._loads3[:n], s, beta)
+        out = self._model(self._loads3 if full else self._loads3[:n], s, beta)
         # Below eps of travel speed the model's rolling resistance would flip with the travel
         # direction (a Coulomb step): ramp it, so that at rest with still wheels it vanishes.
-        lift = self._lift3[:n]
+        lift = self._lift3 if full else self._lift3[:n]
         ramp = sign * np.minimum(absden / eps, 1.0) * lift
         fx = ramp * out[0]
         fy = -sign * lift * out[1]
@@ -420,7 +428,9 @@ class RoverPlant:
 
     def body_velocity_world(self) -> np.ndarray:
         """CG velocity (vx, vy) in the slope frame [m/s]."""
-        return kinematics.rotation(self._yaw) @ self._q[:2]
+        # kinematics.rotation(yaw), built without its two np.stack calls (same matrix).
+        c, s = np.cos(self._yaw), np.sin(self._yaw)
+        return np.array(((c, -s), (s, c))) @ self._q[:2]
 
     def wheel_velocities(self) -> tuple[np.ndarray, np.ndarray]:
         """Each wheel centre's velocity in its own steered frame (vx, vy) [m/s]."""
