@@ -8,6 +8,10 @@ Prints, all measured in this same run (the machine's speed and load cancel in th
             asks per Newton iterate)
   plant/0   the plant with a zero force model on flat ground (its own work, no table)
   plant     the plant with the real table (soil toyoura), per scenario
+  simrig    the plant as firmware_sim.simulator.SimRig drives it: one step() per 5 ms substep
+            with wheel rates that change every substep (the motor model's), so every substep
+            rebuilds its Jacobian (12 wheel states), plus the per-SYNC outputs the rig reads
+            (state, slips, CG velocity, torques)
 and the real-time factor step_s / (time per substep). Usage: .venv/bin/python tools/bench_plant.py
 """
 
@@ -64,6 +68,22 @@ def time_plant(plant: RoverPlant, n: int, delta: np.ndarray, rates: np.ndarray) 
     return (time.perf_counter() - t0) / (steps * 4), its / steps
 
 
+def time_simrig(plant: RoverPlant, n: int, delta: np.ndarray, rates: np.ndarray) -> float:
+    """us per substep of SimRig._on_sync's plant calls (module docstring)."""
+    h = SYNC_S / 4
+    # Rates as a velocity loop leaves them: a little different every substep.
+    varied = [rates * (1.0 + 1e-3 * math.sin(k)) for k in range(40)]
+    t0 = time.perf_counter()
+    for k in range(n // 4):
+        for j in range(4):
+            plant.step(h, delta, varied[(4 * k + j) % 40])
+            plant.wheel_load_torques()
+        plant.state  # noqa: B018 - what the rig reads once per SYNC
+        plant.wheel_slips()
+        plant.body_velocity_world()
+    return (time.perf_counter() - t0) / n
+
+
 def main() -> int:
     cfg = config.load()
     rover = cfg.rover
@@ -99,6 +119,13 @@ def main() -> int:
         print(
             f"plant, table, {name:30s} {t * 1e6:8.1f} us  ({t / base:5.1f}x baseline)  "
             f"Newton iterates (last substep of a SYNC) {its:4.2f}  real time x{0.005 / t:6.0f}"
+        )
+    for name, d in (("straight", d0), ("steered 10 deg", np.full(4, math.radians(10)))):
+        t = time_simrig(RoverPlant(rover, slope, table.evaluate), SUBSTEPS, d, w3)
+        print(
+            f"plant, table, {'as SimRig drives it, ' + name:30s} {t * 1e6:8.1f} us  "
+            f"({t / base:5.1f}x baseline)  Jacobian every substep               "
+            f"real time x{0.005 / t:6.0f}"
         )
     # Randomised commands changing every SYNC (a controller that never sits still).
     rng = np.random.default_rng(0)
