@@ -428,9 +428,7 @@ class RoverPlant:
 
     def body_velocity_world(self) -> np.ndarray:
         """CG velocity (vx, vy) in the slope frame [m/s]."""
-        # kinematics.rotation(yaw), built without its two np.stack calls (same matrix).
-        c, s = np.cos(self._yaw), np.sin(self._yaw)
-        return np.array(((c, -s), (s, c))) @ self._q[:2]
+        return kinematics.rotation(self._yaw) @ self._q[:2]
 
     def wheel_velocities(self) -> tuple[np.ndarray, np.ndarray]:
         """Each wheel centre's velocity in its own steered frame (vx, vy) [m/s]."""

@@ -39,6 +39,8 @@ def wheel_offsets_body(geom: Geometry) -> np.ndarray:
 def rotation(yaw: float | np.ndarray) -> np.ndarray:
     """2x2 rotation body -> slope frame (stacked over a leading axis if yaw is an array)."""
     c, s = np.cos(yaw), np.sin(yaw)
+    if np.ndim(c) == 0:  # one heading (the simulator, every SYNC): one array, no np.stack
+        return np.array(((c, -s), (s, c)))
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
