@@ -211,7 +211,10 @@ class Terrain:
         them): (height at their centroid, dh/dx, dh/dy, centroid x, centroid y)."""
         h = self.height(xw, yw)
         xc, yc = float(np.mean(xw)), float(np.mean(yw))
-        a = np.column_stack([np.ones(len(xw)), xw - xc, yw - yc])
+        a = np.empty((len(xw), 3))  # columns 1, x - xc, y - yc (np.column_stack's matrix)
+        a[:, 0] = 1.0
+        a[:, 1] = xw - xc
+        a[:, 2] = yw - yc
         sol = np.linalg.lstsq(a, h, rcond=None)[0]
         return float(sol[0]), float(sol[1]), float(sol[2]), xc, yc
 
