@@ -220,18 +220,22 @@ class CameraRenderer:
     def _frame_noise(self, seq: int) -> object:
         """The random draws of frame `seq`: the ideal camera's int16 read noise (cv2's RNG is
         thread-local; seeding it per frame makes the noise reproducible), or the field
-        camera's (gain draw, float32 read noise) of its per-frame numpy stream."""
+        camera's (lighting, scaled float32 read noise) from its per-frame numpy stream."""
         if self.errors is None:
             cv2.setRNGSeed((self.sim.texture_seed * 1_000_003 + seq) & 0x7FFFFFFF)
             n = np.empty((self.height, self.width), np.int16)
             cv2.randn(n, 0.0, self.sim.noise_dn)
             return n
         rng = np.random.default_rng([self.errors.seed, seq])
-        gain = float(rng.standard_normal())
+        # The lighting (flicker gain x vignetting) and the scaled read noise: two whole-image
+        # products that depend on seq alone, so they are made here, ahead, too.
+        gain = 1.0 + self.errors.gain_flicker_sd * float(rng.standard_normal())
+        lighting = gain * self._vignetting()
         noise = None
         if self.sim.noise_dn > 0:
             noise = rng.standard_normal((self.height, self.width), dtype=np.float32)
-        return gain, noise
+            noise *= np.float32(self.sim.noise_dn)
+        return lighting, noise
 
     def _noise(self, seq: int) -> object:
         ahead = self._noise_ahead.pop(seq, None)
@@ -244,6 +248,8 @@ class CameraRenderer:
         for stale in [k for k in self._noise_ahead if k < seq]:
             self._noise_ahead.pop(stale).cancel()
         if seq not in self._noise_ahead:
+            if self.errors is not None:
+                self._vignetting()  # made once, here, not raced by the worker
             if self._noise_pool is None:
                 self._noise_pool = ThreadPoolExecutor(1, thread_name_prefix="camera-noise")
             self._noise_ahead[seq] = self._noise_pool.submit(self._frame_noise, seq)
@@ -370,11 +376,10 @@ class CameraRenderer:
             f = cv2.GaussianBlur(f, (0, 0), sigma)
         if blur_px > 0.5:
             f = cv2.filter2D(f, -1, _line_kernel(-vcx, vcy, blur_px))
-        gain_draw, noise = self._noise(seq)
-        gain = 1.0 + e.gain_flicker_sd * gain_draw
-        f *= gain * self._vignetting()
+        lighting, noise = self._noise(seq)
+        f *= lighting
         if noise is not None:
-            f += noise * np.float32(sim.noise_dn)
+            f += noise
         return np.clip(f + 0.5, 0, 255).astype(np.uint8)
 
     def _vignetting(self) -> np.ndarray:
