@@ -12,7 +12,9 @@ Prints, all measured in this same run (the machine's speed and load cancel in th
             with wheel rates that change every substep (the motor model's), so every substep
             rebuilds its Jacobian (12 wheel states), plus the per-SYNC outputs the rig reads
             (state, slips, CG velocity, torques)
-and the real-time factor step_s / (time per substep). Usage: .venv/bin/python tools/bench_plant.py
+and the real-time factor step_s / (time per substep). Times are the thread's CPU time
+(time.thread_time), so the figures hold on a loaded host.
+Usage: .venv/bin/python tools/bench_plant.py
 """
 
 from __future__ import annotations
@@ -34,6 +36,9 @@ from rover_hil import (
 from rover_hil.lut_cache import load_or_build_table  # noqa: E402
 
 SUBSTEPS = 10_000  # 50 s of rover time at 5 ms: one accelerated run
+# The plant is pure CPU in one thread: its thread's CPU time is its cost, and unlike the wall
+# clock it does not count the time a busy host (load 10+ on 2 cores) leaves it waiting.
+_clock = time.thread_time
 SYNC_S = 0.02
 
 
@@ -43,7 +48,7 @@ def baseline(rover: sections.RoverConfig, slope: float, n: int) -> float:
     q = np.zeros(3)
     x = y = yaw = 0.0
     dt = 0.005
-    t0 = time.perf_counter()
+    t0 = _clock()
     for _ in range(n):
         f = np.zeros(3)  # zero wheel forces
         vbx, vby, w = q.tolist()
@@ -55,17 +60,17 @@ def baseline(rover: sections.RoverConfig, slope: float, n: int) -> float:
         x += dt * (c * vbx - s * vby)
         y += dt * (s * vbx + c * vby)
         yaw += dt * w
-    return (time.perf_counter() - t0) / n
+    return (_clock() - t0) / n
 
 
 def time_plant(plant: RoverPlant, n: int, delta: np.ndarray, rates: np.ndarray) -> tuple:
     steps = n // 4
     its = 0
-    t0 = time.perf_counter()
+    t0 = _clock()
     for _ in range(steps):
         plant.step(SYNC_S, delta, rates)
         its += plant.newton_iterations
-    return (time.perf_counter() - t0) / (steps * 4), its / steps
+    return (_clock() - t0) / (steps * 4), its / steps
 
 
 def time_simrig(plant: RoverPlant, n: int, delta: np.ndarray, rates: np.ndarray) -> float:
@@ -73,7 +78,7 @@ def time_simrig(plant: RoverPlant, n: int, delta: np.ndarray, rates: np.ndarray)
     h = SYNC_S / 4
     # Rates as a velocity loop leaves them: a little different every substep.
     varied = [rates * (1.0 + 1e-3 * math.sin(k)) for k in range(40)]
-    t0 = time.perf_counter()
+    t0 = _clock()
     for k in range(n // 4):
         for j in range(4):
             plant.step(h, delta, varied[(4 * k + j) % 40])
@@ -81,7 +86,7 @@ def time_simrig(plant: RoverPlant, n: int, delta: np.ndarray, rates: np.ndarray)
         plant.state  # noqa: B018 - what the rig reads once per SYNC
         plant.wheel_slips()
         plant.body_velocity_world()
-    return (time.perf_counter() - t0) / n
+    return (_clock() - t0) / n
 
 
 def main() -> int:
@@ -98,10 +103,10 @@ def main() -> int:
 
     base = baseline(rover, slope, SUBSTEPS)
     w12, s12, b12 = np.full(12, 30.0), np.linspace(-1, 1, 12), np.linspace(-0.5, 0.5, 12)
-    t0 = time.perf_counter()
+    t0 = _clock()
     for _ in range(SUBSTEPS):
         table.evaluate(w12, s12, b12)
-    t_table = (time.perf_counter() - t0) / SUBSTEPS
+    t_table = (_clock() - t0) / SUBSTEPS
     d0, w3 = np.zeros(4), np.full(4, 0.3)
     t_zero, _ = time_plant(RoverPlant(rover, 0.0, zero), SUBSTEPS, d0, w3)
 
@@ -133,12 +138,12 @@ def main() -> int:
     n_sync = SUBSTEPS // 4
     cmds = [(rng.uniform(-0.5, 0.5, 4), rng.uniform(-3, 3, 4)) for _ in range(n_sync // 10 + 1)]
     its = 0
-    t0 = time.perf_counter()
+    t0 = _clock()
     for k in range(n_sync):
         d, w = cmds[k // 10]
         plant.step(SYNC_S, d, w)
         its += plant.newton_iterations
-    t = (time.perf_counter() - t0) / SUBSTEPS
+    t = (_clock() - t0) / SUBSTEPS
     print(
         f"plant, table, {'random commands every 0.2 s':30s} {t * 1e6:8.1f} us  "
         f"({t / base:5.1f}x baseline)  last-substep iterates {its / n_sync:4.2f}  "
