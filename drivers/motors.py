@@ -15,7 +15,7 @@ default mapping (config/drives.eds), read once here and written to every drive a
 frames are packed and unpacked here (canopen's PDO objects cost too much per SYNC).
 
 Supervision: heartbeat consumer per node on the wall clock, EMCY decoded to names, bus
-errors and bus-off, boot-ups, state changes: DriveEvent objects for the safety supervisor.
+errors and bus-off, boot-ups, state changes: MotorEvent objects for the safety supervisor.
 
 Threads: canopen's Notifier thread runs the frame callbacks; they only update small state
 under a lock and wake the event loop once per SYNC cycle. Blocking SDO transfers run in
@@ -61,12 +61,12 @@ _FEEDBACK = (
 _COUNTED = -1  # _Node.tpdos_received once the node's answer to the latest SYNC is complete
 
 
-class DriveError(Exception):
-    """A drive or bus failure; the message is one line naming the node and the object."""
+class MotorError(Exception):
+    """A motor node or bus failure; the message is one line naming the node and the object."""
 
 
 @dataclass(frozen=True)
-class DriveFeedback:
+class MotorFeedback:
     steering_rad: np.ndarray  # (4,) steering angles, wheel order
     wheel_rate_rad_s: np.ndarray  # (4,)
     torque_nm: np.ndarray  # (4,) drive motors, wheel side
@@ -85,7 +85,7 @@ class DriveFeedback:
 
 
 @dataclass(frozen=True)
-class DriveEvent:
+class MotorEvent:
     kind: str  # heartbeat_lost, emcy, emcy_reset, bus_error, bus_off, boot_up, fault, state,
     # malformed_frame
     node_id: int | None
@@ -94,7 +94,7 @@ class DriveEvent:
 
 
 class _Node:
-    """Master-side view of one drive."""
+    """Master-side view of one motor node (a wheel drive or a steering motor controller)."""
 
     def __init__(
         self, nid: int, kind: str, wheel: int, remote: canopen.RemoteNode, mode: int, eds: str
@@ -140,15 +140,15 @@ def _layout(
     mapped = {i for t in tpdos for i in t.indices}
     missing = [f"0x{i:04X}" for i in _FEEDBACK if i not in mapped]
     if missing:
-        raise DriveError(f"{eds}: no valid TPDO maps {', '.join(missing)} (feedback needs it)")
+        raise MotorError(f"{eds}: no valid TPDO maps {', '.join(missing)} (feedback needs it)")
     for t in tpdos:
         if t.trans_type != cia402.SYNC_TRANSMISSION:
-            raise DriveError(f"{eds}: TPDO{t.number} transmission type {t.trans_type}, not 1")
+            raise MotorError(f"{eds}: TPDO{t.number} transmission type {t.trans_type}, not 1")
     target = cia402.TARGET_VELOCITY if mode in cia402.VELOCITY_MODES else cia402.TARGET_POSITION
     for r in rpdos:
         if sorted(r.indices) == sorted((cia402.CONTROLWORD, target)) and r.trans_type <= 240:
             return tpdos, rpdos, r
-    raise DriveError(
+    raise MotorError(
         f"{eds}: no synchronous RPDO maps exactly 0x6040 and 0x{target:04X} (mode {mode})"
     )
 
@@ -209,7 +209,7 @@ class _ReceivedCounter(can.Listener):
 
 
 class MotorController:
-    """The CANopen master of the eight drives of config/drives.yaml."""
+    """The CANopen master of the eight motor nodes of config/drives.yaml."""
 
     def __init__(
         self,
@@ -245,7 +245,7 @@ class MotorController:
         self._drive_nodes = [self.nodes[n] for n in d.drive_node_ids]
         self._steer_nodes = [self.nodes[n] for n in d.steer_node_ids]
         self._lock = threading.Lock()
-        self._events: collections.deque[DriveEvent] = collections.deque()
+        self._events: collections.deque[MotorEvent] = collections.deque()
         # TPDO COB-ID -> (node, its tpdos_received bit, codec, then the slot of the statusword,
         # position, velocity and torque in the unpacked values, -1 if not in this TPDO)
         self._tpdo: dict[int, tuple] = {}
@@ -268,7 +268,7 @@ class MotorController:
 
     # ----------------------------------------------------------------- boot
     async def start(self) -> None:
-        """Boot, configure and enable all eight drives; DriveError on any failure."""
+        """Boot, configure and enable all eight drives; MotorError on any failure."""
         d = self.cfg.drives
         self._connect()
         self.network.nmt.send_command(0x82)  # reset communication, all nodes (node id 0)
@@ -280,7 +280,7 @@ class MotorController:
         missing = [n for n in self.nodes.values() if not n.present]
         if missing:
             names = ", ".join(n.name for n in missing)
-            raise DriveError(
+            raise MotorError(
                 f"boot: no boot-up or heartbeat within {d.boot_timeout_s:g} s from {names}"
             )
         if self._sync_clock:
@@ -310,7 +310,7 @@ class MotorController:
         d = self.cfg.drives
         devtype = self._read(n, cia402.DEVICE_TYPE, 0, "device type")
         if devtype & 0xFFFF != cia402.DEVICE_PROFILE_402:
-            raise DriveError(f"{n.name}: 0x1000 device type 0x{devtype:08X} is not CiA 402")
+            raise MotorError(f"{n.name}: 0x1000 device type 0x{devtype:08X} is not CiA 402")
         n.identity = tuple(self._read(n, cia402.IDENTITY, k, "identity") for k in (1, 2, 3, 4))
         cpr = self._read(n, cia402.ENCODER_RESOLUTION, 1, "encoder increments")
         revs = self._read(n, cia402.ENCODER_RESOLUTION, 2, "motor revolutions")
@@ -318,17 +318,17 @@ class MotorController:
         g_shaft = self._read(n, cia402.GEAR_RATIO, 2, "gear shaft revolutions")
         gear = d.drive_gear_ratio if n.kind == "drive" else d.steer_gear_ratio
         if revs == 0 or g_shaft == 0 or cpr / revs != d.encoder_counts_per_rev:
-            raise DriveError(
+            raise MotorError(
                 f"{n.name}: 0x608F encoder resolution {cpr}/{revs} != drives.yaml "
                 f"encoder_counts_per_rev {d.encoder_counts_per_rev}"
             )
         if abs(g_motor / g_shaft - gear) > 1e-6 * gear:
-            raise DriveError(
+            raise MotorError(
                 f"{n.name}: 0x6091 gear ratio {g_motor}/{g_shaft} != drives.yaml {gear:g}"
             )
         rated = self._read(n, cia402.RATED_TORQUE, 0, "motor rated torque")
         if rated <= 0:
-            raise DriveError(f"{n.name}: 0x6076 motor rated torque is 0")
+            raise MotorError(f"{n.name}: 0x6076 motor rated torque is 0")
         u = cia402.units_for(d, n.kind, float(rated))
         n.units = u
         w = self._write
@@ -340,7 +340,7 @@ class MotorController:
         w(n, cia402.MODES_OF_OPERATION, 0, mode, "modes of operation")
         shown = self._read(n, cia402.MODES_DISPLAY, 0, "modes of operation display")
         if shown != mode:
-            raise DriveError(f"{n.name}: 0x6061 shows mode {shown}, 0x6060 was set to {mode}")
+            raise MotorError(f"{n.name}: 0x6061 shows mode {shown}, 0x6060 was set to {mode}")
         qs = int(u.rad_s2_to_counts_s2(d.quick_stop_decel_rad_s2))
         w(n, cia402.QUICK_STOP_DECEL, 0, qs, "quick stop deceleration")
         w(n, cia402.QUICK_STOP_OPTION, 0, d.quick_stop_option_code, "quick stop option code")
@@ -396,13 +396,13 @@ class MotorController:
         try:
             return self._sdo_var(n, index, sub).raw
         except (SdoAbortedError, SdoCommunicationError, KeyError) as e:
-            raise DriveError(f"{n.name}: SDO read 0x{index:04X}:{sub} {what} failed: {e}") from None
+            raise MotorError(f"{n.name}: SDO read 0x{index:04X}:{sub} {what} failed: {e}") from None
 
     def _write(self, n: _Node, index: int, sub: int, value: int, what: str) -> None:
         try:
             self._sdo_var(n, index, sub).raw = value
         except (SdoAbortedError, SdoCommunicationError, KeyError) as e:
-            raise DriveError(
+            raise MotorError(
                 f"{n.name}: SDO write 0x{index:04X}:{sub} {what} = {value} failed: {e}"
             ) from None
 
@@ -423,7 +423,7 @@ class MotorController:
                 return
             if time.monotonic() > deadline:
                 shown = state.value if state else "an undefined state"
-                raise DriveError(
+                raise MotorError(
                     f"{n.name}: 0x6041 statusword shows {shown} after {what}, "
                     f"expected {expect.value}"
                 )
@@ -491,7 +491,7 @@ class MotorController:
         if self._beats is not None:
             self._beats.poll_late(now)
 
-    async def wait_feedback(self, timeout_s: float) -> DriveFeedback:
+    async def wait_feedback(self, timeout_s: float) -> MotorFeedback:
         """Feedback once every enabled node answered the latest SYNC, or at the timeout."""
         await self._waiters.wait(lambda: True if self._pending <= 0 else KEEP_WAITING, timeout_s)
         return self.feedback()  # takes the lock itself
@@ -502,7 +502,7 @@ class MotorController:
         with self._lock:
             return self._sync_count
 
-    async def wait_received(self, n_frames: int, limit_s: float) -> DriveFeedback | None:
+    async def wait_received(self, n_frames: int, limit_s: float) -> MotorFeedback | None:
         """Lockstep: feedback once `n_frames` frames from the other nodes have arrived and
         been handled since this master's bus was opened (a lockstep far end says how many it
         sent: rover_io.CycleMark), None if they have not after `limit_s` (a safety limit,
@@ -525,7 +525,7 @@ class MotorController:
         if wake:
             self._waiters.wake_all()
 
-    def feedback(self) -> DriveFeedback:
+    def feedback(self) -> MotorFeedback:
         with self._lock:
             nodes = list(self.nodes.values())
             raw = {n.id: (n.sw, n.pos, n.vel, n.torque, n.node_sync) for n in nodes}
@@ -539,7 +539,7 @@ class MotorController:
             st = cia402.decode_state(sw)
             return st.value if st else f"UNDEFINED 0x{sw:04X}"
 
-        return DriveFeedback(
+        return MotorFeedback(
             steering_rad=su.counts_to_rad(col(sn, 1)),
             wheel_rate_rad_s=du.counts_s_to_rad_s(col(dn, 2)),
             # Torque is per mille of each node's own rated torque (0x6076, read per node).
@@ -566,7 +566,7 @@ class MotorController:
         for n in nodes:
             if n.units is not None:
                 return n.units
-        raise DriveError("feedback: drives not configured yet (call start() first)")
+        raise MotorError("feedback: drives not configured yet (call start() first)")
 
     def set_targets(self, steering_rad: np.ndarray, wheel_rate_rad_s: np.ndarray) -> None:
         """Send RPDO1 to every enabled node; the drives use the targets from the next SYNC."""
@@ -728,7 +728,7 @@ class MotorController:
             self._check_heartbeats()
 
     def _emit(self, kind: str, node_id: int | None, detail: str) -> None:
-        self._events.append(DriveEvent(kind, node_id, detail, time.time()))
+        self._events.append(MotorEvent(kind, node_id, detail, time.time()))
 
     def _malformed(self, kind: str, cob_id: int, detail: str) -> None:
         """Count a frame that should not be there; report each COB-ID's first one."""
@@ -739,7 +739,7 @@ class MotorController:
         if first:
             self._emit("malformed_frame", None, f"{kind} 0x{cob_id:03X}: {detail}")
 
-    def drain_events(self) -> list[DriveEvent]:
+    def drain_events(self) -> list[MotorEvent]:
         """Every event since the previous call, oldest first."""
         self._check_heartbeats()
         out = []
@@ -756,7 +756,7 @@ class MotorController:
         async def each(fn, n: _Node) -> None:  # noqa: ANN001
             try:
                 await asyncio.to_thread(fn, n)
-            except DriveError as e:
+            except MotorError as e:
                 errors.append(str(e))
 
         await asyncio.gather(*(each(self._quick_stop, n) for n in nodes))
@@ -783,7 +783,7 @@ class MotorController:
             for n in nodes:
                 n.active = False
         if errors:
-            raise DriveError(
+            raise MotorError(
                 f"safe stop: {errors[0]}"
                 + (f" (+{len(errors) - 1} more)" if len(errors) > 1 else "")
             )
@@ -818,7 +818,7 @@ class MotorController:
         try:
             if any(n.active for n in self.nodes.values()):
                 await self.safe_stop()
-        except DriveError as e:
+        except MotorError as e:
             log.warning("%s", e)
         alive = [n for n in self.nodes.values() if n.present and not n.lost and n.units]
         for n in alive:  # so that our heartbeat stopping is not taken for a lost master
@@ -826,7 +826,7 @@ class MotorController:
                 await asyncio.to_thread(
                     self._write, n, cia402.CONSUMER_HEARTBEAT, 1, 0, "consumer heartbeat time"
                 )
-            except DriveError as e:
+            except MotorError as e:
                 log.warning("%s", e)
         if self._watchdog is not None:
             self._watchdog.cancel()
@@ -871,7 +871,7 @@ class MotorController:
         try:
             return self.nodes[node_id]
         except KeyError:
-            raise DriveError(f"node {node_id}: not one of the drives in drives.yaml") from None
+            raise MotorError(f"node {node_id}: not one of the drives in drives.yaml") from None
 
     def identity(self, node_id: int) -> tuple[int, int, int, int] | None:
         """0x1018 (vendor, product, revision, serial) as read at configuration."""

@@ -208,10 +208,10 @@ class _Pdo:
         self.count = 0  # SYNCs since the last transmission
 
 
-class _Drive:
-    """One emulated drive: LocalNode + CiA 402 glue. Motion state lives in DriveArray arrays."""
+class _MotorNode:
+    """One emulated motor node: LocalNode + CiA 402 glue. Motion state lives in MotorNodes arrays."""
 
-    def __init__(self, array: DriveArray, node_id: int, kind: str, wheel: int, eds: str):
+    def __init__(self, array: MotorNodes, node_id: int, kind: str, wheel: int, eds: str):
         self.array = array
         self.id = node_id
         self.kind = kind  # "drive" | "steer"
@@ -513,8 +513,9 @@ _PARAMS = frozenset(
 )
 
 
-class DriveArray:
-    """The eight drives of config/drives.yaml on one canopen Network over `bus`."""
+class MotorNodes:
+    """The eight motor nodes of config/drives.yaml (four wheel drive and four steering motor
+    controllers, CiA 402) on one canopen Network over `bus`."""
 
     def __init__(
         self, bus: can.BusABC, cfg: Config, eds_path: Path, *, sync_clock: bool = False
@@ -540,12 +541,12 @@ class DriveArray:
         self.modes = (cia402.MODE_PV, cia402.MODE_CSV, cia402.MODE_CSP)
         rated = float(canopen.import_od(str(eds_path))[cia402.RATED_TORQUE].default)
         self.units = {k: cia402.units_for(d, k, rated) for k in ("drive", "steer")}
-        self.drives: list[_Drive] = []
-        self.by_id: dict[int, _Drive] = {}
+        self.nodes: list[_MotorNode] = []
+        self.by_id: dict[int, _MotorNode] = {}
         for kind, ids in (("drive", d.drive_node_ids), ("steer", d.steer_node_ids)):
             for wheel, nid in enumerate(ids):
-                drv = _Drive(self, nid, kind, wheel, str(eds_path))
-                self.drives.append(drv)
+                drv = _MotorNode(self, nid, kind, wheel, str(eds_path))
+                self.nodes.append(drv)
                 self.by_id[nid] = drv
         # the motors, output side; the object dictionary's parameters are converted into
         # its setpoint arrays once per write (_load_params)
@@ -555,7 +556,7 @@ class DriveArray:
         self._stop = threading.Event()
         self._supervisor: threading.Thread | None = None
         self._started = False
-        for drv in self.drives:
+        for drv in self.nodes:
             self._attach(drv)
             drv.rebuild_pdos()
             self._load_params(drv)
@@ -575,7 +576,7 @@ class DriveArray:
             )
         self._started = True
         with self._lock:
-            for drv in self.drives:
+            for drv in self.nodes:
                 if drv.alive:
                     drv.reset(application=True)
         self._stop.clear()
@@ -592,7 +593,7 @@ class DriveArray:
         self._stop.set()
         if self._supervisor is not None:
             self._supervisor.join(timeout=1.0)
-        for drv in self.drives:
+        for drv in self.nodes:
             drv.node.nmt.stop_heartbeat()
         if self.network.periodic is not None:
             self.network.periodic.close()
@@ -607,7 +608,7 @@ class DriveArray:
             return
         with self._lock:
             follow, ramp_down, s_follow = [False] * 4, [False] * 4, [False] * 4
-            for drv in self.drives:
+            for drv in self.nodes:
                 if drv.kind == "drive":
                     follow[drv.wheel] = drv.state is cia402.State.OPERATION_ENABLED
                     ramp_down[drv.wheel] = drv.state in (
@@ -617,7 +618,7 @@ class DriveArray:
                 else:
                     s_follow[drv.wheel] = drv.state is cia402.State.OPERATION_ENABLED
             flags = self.motors.step(dt, follow, ramp_down, s_follow)
-            for drv in self.drives:
+            for drv in self.nodes:
                 i = drv.wheel
                 if drv.kind == "drive":
                     drv.target_reached = bool(flags.drive_reached[i])
@@ -659,14 +660,14 @@ class DriveArray:
             self.motors.load = t.copy()
 
     def state(self, node_id: int) -> cia402.State:
-        return self._drive(node_id).state
+        return self._node(node_id).state
 
     def nmt_state(self, node_id: int) -> str:
-        return self._drive(node_id).node.nmt.state
+        return self._node(node_id).node.nmt.state
 
     def drop_node(self, node_id: int) -> None:
         """The node loses power: no frames, no answers, motor unpowered."""
-        drv = self._drive(node_id)
+        drv = self._node(node_id)
         with self._lock:
             if not drv.alive:
                 return
@@ -683,7 +684,7 @@ class DriveArray:
 
     def revive_node(self, node_id: int) -> None:
         """Power comes back: the node boots (boot-up frame, PRE-OPERATIONAL, defaults)."""
-        drv = self._drive(node_id)
+        drv = self._node(node_id)
         with self._lock:
             if drv.alive:
                 return
@@ -695,7 +696,7 @@ class DriveArray:
         """A device fault: FAULT REACTION ACTIVE -> FAULT, 0x603F = code, EMCY frame."""
         if not 0 < code <= 0xFFFF:
             raise ValueError(f"EMCY code must be 0x0001..0xFFFF (got {code:#x})")
-        drv = self._drive(node_id)
+        drv = self._node(node_id)
         with self._lock:
             if drv.alive:
                 drv.fault(code)
@@ -709,13 +710,13 @@ class DriveArray:
             self.network.loss = fraction
 
     # ----------------------------------------------------------------- internals
-    def _drive(self, node_id: int) -> _Drive:
+    def _node(self, node_id: int) -> _MotorNode:
         try:
             return self.by_id[node_id]
         except KeyError:
             raise ValueError(f"no drive with node id {node_id}") from None
 
-    def _attach(self, drv: _Drive) -> None:
+    def _attach(self, drv: _MotorNode) -> None:
         self.network.add_node(drv.node)
         # SDO server and NMT slave behind our checks (NMT state, DLC): swap LocalNode's
         # subscriptions for ours, which call them
@@ -731,7 +732,7 @@ class DriveArray:
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         producer = can_id - cia402.HEARTBEAT_BASE
-        for drv in self.drives:
+        for drv in self.nodes:
             drv.on_heartbeat(producer)
 
     def clock(self) -> float:
@@ -755,7 +756,7 @@ class DriveArray:
 
     def _check_consumers(self, now: float, credit: float = 0.0) -> None:
         with self._lock:
-            for drv in self.drives:
+            for drv in self.nodes:
                 if credit and drv.hb_last is not None:
                     drv.hb_last = min(now, drv.hb_last + credit)
                 last = drv.hb_last
@@ -773,7 +774,7 @@ class DriveArray:
         if frames is not None:
             frames.tick(now)
 
-    def _heartbeat_lost(self, drv: _Drive) -> None:
+    def _heartbeat_lost(self, drv: _MotorNode) -> None:
         """CiA 301: EMCY 0x8130, an active communication error until the heartbeat is back;
         CiA 402 0x6007: 1 fault (the error is the fault's), 2 disable voltage, 3 quick stop."""
         option = drv.value(cia402.ABORT_CONNECTION)
@@ -787,7 +788,7 @@ class DriveArray:
             drv.state = state_machine.next_state(drv.state, state_machine.Command.QUICK_STOP)
         drv.raise_error("heartbeat", EMCY_HEARTBEAT)
 
-    def _controlword(self, drv: _Drive, cw: int) -> None:
+    def _controlword(self, drv: _MotorNode, cw: int) -> None:
         cmd = state_machine.decode_command(cw, drv.cw)
         drv.cw = cw
         old = drv.state
@@ -796,11 +797,11 @@ class DriveArray:
             drv.error_code = 0
             drv.clear_error("fault")  # error reset EMCY with what remains in 0x1001
 
-    def _power_stage_off(self, drv: _Drive) -> None:
+    def _power_stage_off(self, drv: _MotorNode) -> None:
         if drv.kind == "drive":
             self.motors.power_off(drv.wheel)
 
-    def _load_params(self, drv: _Drive) -> None:
+    def _load_params(self, drv: _MotorNode) -> None:
         """Device-unit parameters of the object dictionary -> SI arrays (once per write)."""
         u = self.units[drv.kind]
         i = drv.wheel
@@ -824,7 +825,7 @@ class DriveArray:
             self.motors.lo[i] = float(u.counts_to_rad(lo)) if enabled else -np.inf
             self.motors.hi[i] = float(u.counts_to_rad(hi)) if enabled else np.inf
 
-    def _live(self, drv: _Drive, index: int) -> int | None:
+    def _live(self, drv: _MotorNode, index: int) -> int | None:
         """Values that come from the drive's state and motor, not from the data store."""
         if index == cia402.STATUSWORD:
             return state_machine.statusword(
@@ -882,10 +883,10 @@ class DriveArray:
         with self._lock:
             if self._bad_sync:
                 self._bad_sync = False
-                for drv in self.drives:
+                for drv in self.nodes:
                     drv.clear_error("sync_length")
             self._sync_count += 1
-            for drv in self.drives:
+            for drv in self.nodes:
                 if drv.pending and drv.alive:
                     for cob, raw in list(drv.pending.items()):
                         pdo = drv.rpdos.get(cob)
@@ -897,7 +898,7 @@ class DriveArray:
             else:
                 self.step(self.sync_period_s)
             out = []
-            for drv in self.drives:
+            for drv in self.nodes:
                 if not drv.alive or drv.nmt_state != OPERATIONAL:
                     continue
                 for pdo in drv.tpdos:
@@ -921,6 +922,6 @@ class DriveArray:
         """A SYNC with data is not processed: EMCY 0x8240 until the next good SYNC."""
         with self._lock:
             self._bad_sync = True
-            for drv in self.drives:
+            for drv in self.nodes:
                 if drv.alive:
                     drv.raise_error("sync_length", EMCY_SYNC_LENGTH)

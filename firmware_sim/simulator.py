@@ -30,7 +30,7 @@ import can
 import numpy as np
 
 from firmware_sim.camera import CameraSim
-from firmware_sim.drives import DriveArray
+from firmware_sim.drives import MotorNodes
 from firmware_sim.mocap import MotionCapture
 from firmware_sim.plant import RoverPlant
 from firmware_sim.serial_sensors import (
@@ -96,7 +96,7 @@ class SimRig:
         self.plant = RoverPlant(
             rover, slope_rad, force_model, step_s=cfg.sim.plant.step_s, params=cfg.sim.plant
         )
-        self.drives = DriveArray(bus, cfg, EDS_PATH, sync_clock=on_cycle is not None)
+        self.drives = MotorNodes(bus, cfg, EDS_PATH, sync_clock=on_cycle is not None)
         self.drives.on_sync = self._on_sync
         self.gyro = gyro_cls(cfg, np.random.default_rng(self.rng.integers(1 << 63)))
         self.inclinometer = incl_cls(cfg, np.random.default_rng(self.rng.integers(1 << 63)))

@@ -36,11 +36,11 @@ pytestmark = pytest.mark.timeout(120)
 
 @pytest.fixture
 def wire() -> Iterator[object]:
-    from firmware_sim.drives import DriveArray  # the system under test: started, not used
+    from firmware_sim.drives import MotorNodes  # the system under test: started, not used
 
     channel = f"conf-{uuid.uuid4().hex}"
     sim_bus = can.Bus(interface="virtual", channel=channel)
-    drives = DriveArray(sim_bus, config.load(), EDS)
+    drives = MotorNodes(sim_bus, config.load(), EDS)
     drives.start()
     w = cc.Wire(cc.PythonCanPort(can.Bus(interface="virtual", channel=channel)), range(1, 9))
     try:

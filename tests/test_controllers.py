@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from rover_hil import config
-from rover_hil.control import controllers as C
+from rover_hil.control import controllers
 from rover_hil.control.feedforward import feedforward_plan
 from rover_hil.control.paths import ArcPath, StraightPath
 from rover_hil.estimation.estimator import Estimate
-from rover_hil.physics import kinematics as k
+from rover_hil.physics import kinematics
 
 CFG = config.load()
 CCFG = CFG.controller()
@@ -86,14 +86,14 @@ class Planner:
 
 
 def test_none_is_the_paper_baseline() -> None:
-    c = C.make_controller("none", CCFG)
+    c = controllers.make_controller("none", CCFG)
     cmd = c.update(est(y=0.1, yaw=0.3), PATH, DT)
     np.testing.assert_array_equal(cmd.steering_rad, 0.0)
     np.testing.assert_array_equal(cmd.wheel_rate_rad_s, CFG.control.baseline.wheel_rate_rad_s)
 
 
 def test_feedback_left_of_path_turns_right_and_heading_error_corrected() -> None:
-    c = C.make_controller("feedback", CCFG)
+    c = controllers.make_controller("feedback", CCFG)
     cmd = c.update(est(y=0.01), PATH, DT)
     assert cmd.info["theta_d_dot_rad_s"]["front"] < 0
     assert cmd.steering_rad[0] < 0 and cmd.steering_rad[3] < 0
@@ -107,13 +107,13 @@ def test_feedback_left_of_path_turns_right_and_heading_error_corrected() -> None
 
 
 def test_feedback_commands_one_rigid_twist() -> None:
-    c = C.make_controller("feedback", CCFG)
+    c = controllers.make_controller("feedback", CCFG)
     cmd = c.update(est(yaw=0.05, rate=0.01, slip=np.full(4, 0.3)), PATH, DT)
     # Equal slips give equal eq 26 factors, so the wheel velocities (r w along each wheel)
     # must still be the velocity field of one body twist.
     v = R * cmd.wheel_rate_rad_s
     vb = np.stack([v * np.cos(cmd.steering_rad), v * np.sin(cmd.steering_rad)], -1)
-    off = k.wheel_offsets_body(CFG.rover.geometry)
+    off = kinematics.wheel_offsets_body(CFG.rover.geometry)
     a = np.zeros((8, 3))
     a[0::2, 0], a[0::2, 2], a[1::2, 1], a[1::2, 2] = 1, -off[:, 1], 1, off[:, 0]
     sol = np.linalg.lstsq(a, vb.reshape(-1), rcond=None)[0]
@@ -122,7 +122,7 @@ def test_feedback_commands_one_rigid_twist() -> None:
 
 
 def test_feedback_counter_steers_measured_slip_and_limits_report() -> None:
-    c = C.make_controller("feedback", CCFG)
+    c = controllers.make_controller("feedback", CCFG)
     cmd = c.update(est(beta=np.full(4, -0.1)), PATH, DT)
     np.testing.assert_allclose(cmd.steering_rad, 0.1, atol=1e-9)
     c.reset()
@@ -136,25 +136,25 @@ def test_feedback_counter_steers_measured_slip_and_limits_report() -> None:
 
 def test_end_of_path_stops_the_wheels() -> None:
     for mode in ("feedback", "feedforward", "merged"):
-        c = C.make_controller(mode, CCFG, planner=Planner())
+        c = controllers.make_controller(mode, CCFG, planner=Planner())
         cmd = c.update(est(x=1.2), PATH, DT)
         assert cmd.info["at_end"] and np.all(cmd.wheel_rate_rad_s == 0.0)
 
 
 def test_feedforward_applies_plan_relative_to_path() -> None:
     pl = Planner()
-    c = C.make_controller("feedforward", CCFG, planner=pl)
+    c = controllers.make_controller("feedforward", CCFG, planner=pl)
     cmd = c.update(est(y=0.05, yaw=0.02), PATH, DT)  # open loop: errors are ignored
     np.testing.assert_allclose(cmd.steering_rad, pl.steer, atol=1e-12)
     np.testing.assert_allclose(cmd.wheel_rate_rad_s, VD * np.cos(pl.steer) / R, rtol=1e-9)
     c.update(est(slope_deg=10.05), PATH, DT)
     assert len(pl.calls) == 1  # inside one replan step: the plan is reused
     # Along -x the right side is uphill: the planner gets a negative cross slope.
-    back = C.make_controller("feedforward", CCFG, planner=pl)
+    back = controllers.make_controller("feedforward", CCFG, planner=pl)
     cmd = back.update(est(x=0.7, yaw=math.pi), StraightPath(1.0, (1.0, 0.0), math.pi), DT)
     assert pl.calls[-1] < 0 and np.all(cmd.steering_rad < 0)
     # Up the fall line there is no cross slope at all.
-    up = C.make_controller("feedforward", CCFG, planner=pl)
+    up = controllers.make_controller("feedforward", CCFG, planner=pl)
     up.update(est(yaw=math.pi / 2, x=0.0, y=0.3), StraightPath(1.0, heading_rad=math.pi / 2), DT)
     assert pl.calls[-1] == pytest.approx(0.0, abs=1e-12)
 
@@ -162,7 +162,7 @@ def test_feedforward_applies_plan_relative_to_path() -> None:
 def test_feedforward_follows_arc_curvature_in_open_loop() -> None:
     pl = Planner(steer=(0.0, 0.0, 0.0, 0.0))
     arc = ArcPath(2.0, 1.0, left=True)
-    c = C.make_controller("feedforward", CCFG, planner=pl)
+    c = controllers.make_controller("feedforward", CCFG, planner=pl)
     cmd = c.update(est(x=0.0, slope_deg=0.0), arc, DT)
     # A left turn of radius 2 m: front pair left, rear pair right, yaw rate vd / R.
     assert cmd.steering_rad[0] > 0 and cmd.steering_rad[1] < 0
@@ -177,23 +177,23 @@ def test_feedback_follows_the_tangent_turning_on_an_arc() -> None:
     """On the arc, at zero errors, both pairs turn at vd kappa, the twist whose radius is the
     path's, even when slip makes the measured v0 smaller than vd (no lag to build up)."""
     arc = ArcPath(2.0, 1.0, left=True)
-    c = C.make_controller("feedback", CCFG)
+    c = controllers.make_controller("feedback", CCFG)
     cmd = c.update(est(x=0.0, slope_deg=0.0, v=0.6 * VD, rate=0.6 * VD / 2.0), arc, DT)
     rates = cmd.info["theta_d_dot_rad_s"]
     assert rates["front"] == pytest.approx(VD / 2.0, rel=1e-9)
     assert rates["rear"] == pytest.approx(VD / 2.0, rel=1e-9)
     assert cmd.steering_rad[0] > 0 and cmd.steering_rad[1] < 0
     # On the straight path nothing is added: the paper's eqs 15-16 alone.
-    s = C.make_controller("feedback", CCFG).update(est(), PATH, DT)
+    s = controllers.make_controller("feedback", CCFG).update(est(), PATH, DT)
     assert s.info["theta_d_dot_rad_s"] == {"front": 0.0, "rear": 0.0}
 
 
 def test_merged_starts_from_the_model_and_learns_the_model_error() -> None:
     pl = Planner()
-    c = C.make_controller("merged", CCFG, planner=pl)
+    c = controllers.make_controller("merged", CCFG, planner=pl)
     first = c.update(est(v=0.0, flags=("standstill",)), PATH, DT)
     np.testing.assert_allclose(first.steering_rad, pl.steer, atol=1e-9)  # counter-steer at t=0
-    fbc = C.make_controller("feedback", CCFG)
+    fbc = controllers.make_controller("feedback", CCFG)
     assert np.all(fbc.update(est(v=0.0, flags=("standstill",)), PATH, DT).steering_rad == 0.0)
     # The real sand needs 0.05 rad more than the model: the wheels keep measuring it.
     meas = -(pl.steer + 0.05)
@@ -208,7 +208,7 @@ def test_merged_starts_from_the_model_and_learns_the_model_error() -> None:
 
 def test_merged_integrates_a_standing_heading_error_within_its_limit() -> None:
     m = CFG.control.merged
-    c = C.make_controller("merged", CCFG, planner=Planner(steer=(0, 0, 0, 0)))
+    c = controllers.make_controller("merged", CCFG, planner=Planner(steer=(0, 0, 0, 0)))
     yaw = 0.005  # rover heading 0.005 rad left of the path, on the path
     first = c.update(est(yaw=yaw), PATH, DT)
     assert first.info["heading_integral_rad_s"] == pytest.approx(
@@ -231,14 +231,14 @@ def test_merged_integrates_a_standing_heading_error_within_its_limit() -> None:
 
 
 def test_merged_acts_on_path_error_from_standstill() -> None:
-    c = C.make_controller("merged", CCFG, planner=Planner(steer=(0, 0, 0, 0)))
+    c = controllers.make_controller("merged", CCFG, planner=Planner(steer=(0, 0, 0, 0)))
     cmd = c.update(est(v=0.0, y=0.01, flags=("standstill",)), PATH, DT)
     assert cmd.info["theta_d_dot_rad_s"]["front"] < 0 and cmd.steering_rad[0] < 0
 
 
 def test_real_planner_counter_steers_uphill() -> None:
     plan = feedforward_plan(CFG.rover, CFG.soil, math.radians(10.0), VD)
-    c = C.make_controller("feedforward", CCFG)
+    c = controllers.make_controller("feedforward", CCFG)
     cmd = c.update(est(), PATH, DT)
     assert np.all(cmd.steering_rad > 0)  # uphill (left) on a slope rising to +y
     if plan.reachable.all():
@@ -249,12 +249,12 @@ def test_real_planner_counter_steers_uphill() -> None:
 
 def test_make_controller_rejects_unknown_mode() -> None:
     with pytest.raises(ValueError, match="--mode"):
-        C.make_controller("pid", CCFG)
+        controllers.make_controller("pid", CCFG)
     with pytest.raises(ValueError, match="dt_s"):
-        C.make_controller("none", CCFG).update(est(), PATH, 0.0)
+        controllers.make_controller("none", CCFG).update(est(), PATH, 0.0)
 
 
 def test_make_controller_refuses_the_whole_config() -> None:
     # The whole Config carries the simulated sand and slope: a controller must not get it.
     with pytest.raises(TypeError, match="ControllerConfig"):
-        C.make_controller("feedback", CFG)  # type: ignore[arg-type]
+        controllers.make_controller("feedback", CFG)  # type: ignore[arg-type]

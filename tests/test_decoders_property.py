@@ -71,14 +71,14 @@ def master():
     import can
 
     from drivers.motors import MotorController
-    from firmware_sim.drives import DriveArray
+    from firmware_sim.drives import MotorNodes
 
     cfg = config.load()
     channel = f"prop-{uuid.uuid4().hex}"
     sim_bus = can.Bus(interface="virtual", channel=channel)
     bus = can.Bus(interface="virtual", channel=channel)
     eds = ROOT / "config" / "drives.eds"
-    drives = DriveArray(sim_bus, cfg, eds)
+    drives = MotorNodes(sim_bus, cfg, eds)
     drives.start()
     mc = MotorController(cfg, bus, eds)
     loop = asyncio.new_event_loop()

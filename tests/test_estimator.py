@@ -10,7 +10,7 @@ import pytest
 
 from rover_hil import config
 from rover_hil.estimation.estimator import Estimator, SensorFrame, VOIncrement
-from rover_hil.physics import kinematics as k
+from rover_hil.physics import kinematics
 
 CFG = config.load()
 R = CFG.rover.wheel.radius_m
@@ -27,23 +27,23 @@ class Truth:
         self.slope, self.bias = math.radians(slope_deg), bias
         self.xy, self.yaw, self.t = np.zeros(2), 0.0, 0.0
         self.vo_xy, self.vo_yaw, self.next_vo = np.zeros(2), 0.0, VO_DT
-        vw = k.wheel_velocities_body(vbx, vby, w, CFG.rover.geometry)
-        self.wheel_vx, self.wheel_vy = k.to_wheel_frame(vw, self.steer)
+        vw = kinematics.wheel_velocities_body(vbx, vby, w, CFG.rover.geometry)
+        self.wheel_vx, self.wheel_vy = kinematics.to_wheel_frame(vw, self.steer)
         # Driving slip s = (r w - vx) / (r w)  ->  r w = vx / (1 - s).
         self.rate = self.wheel_vx / (1.0 - slip) / R
 
     def frame(self, vo_on: bool = True) -> SensorFrame:
         self.t += DT
-        self.xy = self.xy + k.rotation(self.yaw + 0.5 * self.w * DT) @ self.v * DT
+        self.xy = self.xy + kinematics.rotation(self.yaw + 0.5 * self.w * DT) @ self.v * DT
         self.yaw += self.w * DT
         vo = None
         if self.t >= self.next_vo - 1e-12:
             self.next_vo += VO_DT
-            d = k.rotation(-self.vo_yaw) @ (self.xy - self.vo_xy)
+            d = kinematics.rotation(-self.vo_yaw) @ (self.xy - self.vo_xy)
             if vo_on:
                 vo = VOIncrement(d[0], d[1], self.yaw - self.vo_yaw, 0.9, True)
             self.vo_xy, self.vo_yaw = self.xy.copy(), self.yaw
-        roll, pitch = k.roll_pitch_on_slope(self.slope, self.yaw)
+        roll, pitch = kinematics.roll_pitch_on_slope(self.slope, self.yaw)
         return SensorFrame(DT, self.steer, self.rate, self.w + self.bias, roll, pitch, vo)
 
 
@@ -74,7 +74,7 @@ def test_turning_steered_wheels_get_their_own_slips() -> None:
     steer = np.array([0.2, -0.1, -0.1, 0.15])
     truth = Truth(0.015, 0.001, 0.02, slip=0.2, steering=steer)
     _, e = _run(truth, 8.0)
-    beta_true = k.slip_angle(truth.wheel_vx, truth.wheel_vy)
+    beta_true = kinematics.slip_angle(truth.wheel_vx, truth.wheel_vy)
     np.testing.assert_allclose(e.wheel_slip_angle, beta_true, atol=0.01)
     np.testing.assert_allclose(e.wheel_slip_ratio, 0.2, atol=0.02)
     assert e.yaw_rad == pytest.approx(truth.yaw, abs=1e-6)

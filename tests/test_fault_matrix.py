@@ -88,10 +88,10 @@ def test_frame_loss_rides_through_and_a_failed_safe_stop_is_a_safety_event(
 
 def test_a_failed_safe_stop_exits_1_and_says_so(tmp_path: Path, monkeypatch, capsys) -> None:
     """Deterministic: the drives' safe stop raises (as a lost SDO answer makes it)."""
-    from drivers.motors import DriveError, MotorController
+    from drivers.motors import MotorController, MotorError
 
     async def failing_stop(self) -> None:
-        raise DriveError("safe stop: node 4 (drive front-right): SDO read 0x6041:0 failed")
+        raise MotorError("safe stop: node 4 (drive front-right): SDO read 0x6041:0 failed")
 
     monkeypatch.setattr(MotorController, "safe_stop", failing_stop)
     out = tmp_path / "run"

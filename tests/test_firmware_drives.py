@@ -1,7 +1,7 @@
 """The eight emulated CiA 402 drives, seen from a bare canopen master on a virtual bus.
 
 Real CANopen frames: the test side is a canopen Network with RemoteNodes (SDO client) plus a
-recorder of every raw frame; the drives are firmware_sim.drives.DriveArray on another Bus
+recorder of every raw frame; the drives are firmware_sim.drives.MotorNodes on another Bus
 object of the same virtual channel.
 """
 
@@ -21,7 +21,7 @@ import pytest
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from drivers import cia402
-from firmware_sim.drives import DriveArray
+from firmware_sim.drives import MotorNodes
 from rover_hil import config
 
 pytestmark = pytest.mark.timeout(60)
@@ -64,7 +64,7 @@ class Rig:
             self.nodes[nid] = node
         self.net.connect()
         self.net.notifier.add_listener(self.rec)
-        self.drives = DriveArray(self.sim_bus, cfg, EDS)
+        self.drives = MotorNodes(self.sim_bus, cfg, EDS)
 
     def send(self, cob: int, data: bytes) -> None:
         self.net.send_message(cob, data)

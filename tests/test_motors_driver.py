@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from drivers import cia402
-from drivers.motors import DriveError, DriveFeedback, MotorController
-from firmware_sim.drives import DriveArray
+from drivers.motors import MotorController, MotorError, MotorFeedback
+from firmware_sim.drives import MotorNodes
 from rover_hil import config
 
 pytestmark = pytest.mark.timeout(60)
@@ -24,16 +24,16 @@ EDS = Path(__file__).resolve().parent.parent / "config" / "drives.eds"
 
 
 def run(
-    body: Callable[[MotorController, DriveArray, config.Config], Awaitable[None]],
+    body: Callable[[MotorController, MotorNodes, config.Config], Awaitable[None]],
     overrides: list[str] = (),  # type: ignore[assignment]
-    before_start: Callable[[DriveArray], None] | None = None,
+    before_start: Callable[[MotorNodes], None] | None = None,
     start: bool = True,
 ) -> None:
     cfg = config.load(overrides=list(overrides))
     channel = f"mc-{uuid.uuid4().hex}"
     sim_bus = can.Bus(interface="virtual", channel=channel)
     bus = can.Bus(interface="virtual", channel=channel)
-    drives = DriveArray(sim_bus, cfg, EDS)
+    drives = MotorNodes(sim_bus, cfg, EDS)
     drives.start()
     if before_start:
         before_start(drives)
@@ -55,7 +55,7 @@ def run(
         sim_bus.shutdown()
 
 
-async def cycles(mc: MotorController, n: int, timeout: float = 0.2) -> DriveFeedback:
+async def cycles(mc: MotorController, n: int, timeout: float = 0.2) -> MotorFeedback:
     fb = mc.feedback()
     for _ in range(n):
         mc.sync()
@@ -64,7 +64,7 @@ async def cycles(mc: MotorController, n: int, timeout: float = 0.2) -> DriveFeed
 
 
 def test_boot_configure_enable_and_stream() -> None:
-    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
         events = mc.drain_events()
         assert {e.node_id for e in events if e.kind == "boot_up"} == set(range(1, 9))
         for nid in range(1, 9):
@@ -85,7 +85,7 @@ def test_boot_configure_enable_and_stream() -> None:
 
 
 def test_targets_are_used_from_the_next_sync_and_clipped_to_limits() -> None:
-    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
         lim = cfg.rover.limits
         mc.set_targets(np.radians([80.0, 0, 0, 0]), np.array([50.0, 0, 0, 0]))
         assert np.all(drives.wheel_rates_rad_s() == 0)  # nothing moves before the SYNC
@@ -102,12 +102,12 @@ def test_targets_are_used_from_the_next_sync_and_clipped_to_limits() -> None:
 
 
 def test_boot_timeout_names_the_missing_nodes() -> None:
-    def drop(drives: DriveArray) -> None:
+    def drop(drives: MotorNodes) -> None:
         drives.drop_node(3)
         drives.drop_node(6)
 
-    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
-        with pytest.raises(DriveError) as e:
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
+        with pytest.raises(MotorError) as e:
             await mc.start()
         msg = str(e.value)
         assert "\n" not in msg
@@ -118,7 +118,7 @@ def test_boot_timeout_names_the_missing_nodes() -> None:
 
 
 def test_heartbeat_loss_freshness_and_reboot() -> None:
-    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
         await cycles(mc, 2)
         mc.drain_events()
         drives.drop_node(2)
@@ -139,7 +139,7 @@ def test_heartbeat_loss_freshness_and_reboot() -> None:
 
 
 def test_emcy_fault_event() -> None:
-    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
         mc.set_targets(np.zeros(4), np.full(4, 1.0))
         await cycles(mc, 20)
         mc.drain_events()
@@ -158,7 +158,7 @@ def test_emcy_fault_event() -> None:
 
 
 def test_safe_stop_quick_stops_then_disables() -> None:
-    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
         mc.set_targets(np.radians([5.0] * 4), np.full(4, 2.0))
         await cycles(mc, 40)
         assert np.all(drives.wheel_rates_rad_s() > 1.9)
@@ -173,7 +173,7 @@ def test_safe_stop_quick_stops_then_disables() -> None:
 
 
 def test_master_heartbeat_loss_makes_the_drives_quick_stop() -> None:
-    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
         mc.set_targets(np.zeros(4), np.full(4, 1.0))
         await cycles(mc, 10)
         # CiA 301: a consumer is armed by the first heartbeat it sees after configuration
@@ -194,7 +194,7 @@ def test_master_heartbeat_loss_makes_the_drives_quick_stop() -> None:
 
 
 def test_frame_loss_shows_in_freshness() -> None:
-    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
         drives.set_frame_loss(0.3, np.random.default_rng(4))
         stale = 0
         for _ in range(20):
@@ -209,7 +209,7 @@ def test_frame_loss_shows_in_freshness() -> None:
 
 
 def test_frame_loss_shows_in_wheel_freshness_and_stale_nodes() -> None:
-    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
         fb = await cycles(mc, 1)
         assert fb.wheel_fresh == (True,) * 4 and fb.stale_nodes == []
         drives.drop_node(3)  # drive motor of wheel 3 (rear-right)
@@ -227,10 +227,10 @@ def test_torque_of_each_node_is_converted_with_its_own_rated_torque() -> None:
     the master read from it, is twice the physical torque."""
     rated = int(canopen.import_od(str(EDS))[cia402.RATED_TORQUE].default)
 
-    def double_node_2(drives: DriveArray) -> None:
+    def double_node_2(drives: MotorNodes) -> None:
         drives.by_id[2].node.set_data(cia402.RATED_TORQUE, 0, struct.pack("<I", 2 * rated))
 
-    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
         drives.set_load_torque(np.array([0.3, 0.3, 0.3, 0.3]))
         mc.set_targets(np.zeros(4), np.full(4, 1.0))
         fb = await cycles(mc, 40)
@@ -248,7 +248,7 @@ def test_wait_feedback_returns_when_every_answer_came_before_the_wait() -> None:
     """Regression: the answers to a SYNC can all arrive before wait_feedback() is called
     (an in-process simulator is that fast); this once deadlocked on the master's lock."""
 
-    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
         for _ in range(5):
             mc.sync()
             deadline = time.monotonic() + 2.0
@@ -262,7 +262,7 @@ def test_wait_feedback_returns_when_every_answer_came_before_the_wait() -> None:
 
 
 def test_malformed_and_unexpected_frames_are_counted_not_fatal() -> None:
-    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
         intruder = can.Bus(interface="virtual", channel=mc.bus.channel_info.split()[-1])
         try:
             mc.drain_events()
@@ -294,7 +294,7 @@ def test_foreign_frames_never_reach_canopen_and_are_counted() -> None:
     """29-bit, remote and FD frames on a shared bus (J1939, vendor tools) are not CANopen:
     an extended 0x701#00 is no boot-up, 0x081 no EMCY, 0x181 no TPDO (issue 18, item 1)."""
 
-    async def body(mc: MotorController, drives: DriveArray, cfg: config.Config) -> None:
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
         intruder = can.Bus(interface="virtual", channel=mc.bus.channel_info.split()[-1])
         try:
             await cycles(mc, 2)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from rover_hil.config import load
 from rover_hil.runtime.outcome import EXIT_REASONS, end_warnings, exit_code, why_line
-from rover_hil.runtime.supervisor import FATAL_DRIVE_EVENTS
+from rover_hil.runtime.supervisor import FATAL_MOTOR_EVENTS
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -33,7 +33,7 @@ def _supervisor_reasons() -> set[str]:
     """Every reason the supervisor can stop with: _trip("...") literals, the fatal drive
     events and the sensors' f"{name}_lost"."""
     tree = ast.parse((ROOT / "rover_hil" / "runtime" / "supervisor.py").read_text())
-    out = set(FATAL_DRIVE_EVENTS)
+    out = set(FATAL_MOTOR_EVENTS)
     for node in ast.walk(tree):
         if (
             isinstance(node, ast.Call)

@@ -14,14 +14,14 @@ def make() -> Supervisor:
 
 def test_heartbeat_loss_stops_at_once() -> None:
     s = make()
-    s.drive_event(1.0, "heartbeat_lost", 3, "no heartbeat for 300 ms")
+    s.motor_event(1.0, "heartbeat_lost", 3, "no heartbeat for 300 ms")
     assert s.stop is not None and s.stop.reason == "heartbeat_lost"
     assert "node 3" in s.stop.detail
 
 
 def test_first_stop_reason_wins() -> None:
     s = make()
-    s.drive_event(1.0, "emcy", 2, "0x2310 continuous over-current")
+    s.motor_event(1.0, "emcy", 2, "0x2310 continuous over-current")
     s.signal("SIGINT")
     assert s.stop.reason == "emcy"
 

@@ -3,7 +3,7 @@
 Measures, in the same run:
 - baseline: a bare SYNC -> one-reply round trip between two virtual Bus objects (no canopen),
 - ours: sync() -> wait_feedback() of drivers.motors.MotorController against
-  firmware_sim.drives.DriveArray (8 nodes, 16 TPDOs per SYNC), as fast as possible
+  firmware_sim.drives.MotorNodes (8 nodes, 16 TPDOs per SYNC), as fast as possible
   (the accelerated lockstep case): cycles/s, round trip p50/p99, frames per cycle,
 - CPU of the whole process per cycle at 50 Hz in real time (master + emulated drives), and
   SYNC period jitter of an asyncio 50 Hz loop calling sync().
@@ -25,7 +25,7 @@ import can
 import numpy as np
 
 from drivers.motors import MotorController
-from firmware_sim.drives import DriveArray
+from firmware_sim.drives import MotorNodes
 from rover_hil import config
 
 EDS = Path(__file__).resolve().parent.parent / "config" / "drives.eds"
@@ -75,7 +75,7 @@ async def ours(cfg: config.Config, n: int, seconds: float) -> dict[str, float]:
     spy = can.Bus(interface="virtual", channel=ch)
     counter = _Counter()
     spy_notifier = can.Notifier(spy, [counter], timeout=0.05)
-    drives = DriveArray(sim_bus, cfg, EDS)
+    drives = MotorNodes(sim_bus, cfg, EDS)
     drives.start()
     mc = MotorController(cfg, bus, EDS)
     await mc.start()

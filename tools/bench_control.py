@@ -20,7 +20,7 @@ from rover_hil import config
 from rover_hil.control.controllers import MODES, make_controller
 from rover_hil.control.paths import make_path
 from rover_hil.estimation.estimator import Estimator, SensorFrame, VOIncrement
-from rover_hil.physics import kinematics as k
+from rover_hil.physics import kinematics
 
 
 def frames(cfg: config.Config, n: int, seed: int = 0) -> list[SensorFrame]:
@@ -28,7 +28,7 @@ def frames(cfg: config.Config, n: int, seed: int = 0) -> list[SensorFrame]:
     rng = np.random.default_rng(seed)
     dt = 1.0 / cfg.control.loops.sensor_hz
     vo_dt = 1.0 / cfg.sensors.camera.fps
-    roll, pitch = k.roll_pitch_on_slope(math.radians(10.0), 0.0)
+    roll, pitch = kinematics.roll_pitch_on_slope(math.radians(10.0), 0.0)
     out, t, next_vo = [], 0.0, vo_dt
     for _ in range(n):
         t += dt

@@ -32,7 +32,7 @@ from rover_hil.bench.results import FAIL, PASS, SKIP, BenchFailure, Check, TestR
 from rover_hil.config import Config
 from rover_hil.errors import ConfigError, UsageError
 from rover_hil.faults import FaultSpec
-from rover_hil.runtime.supervisor import FATAL_DRIVE_EVENTS
+from rover_hil.runtime.supervisor import FATAL_MOTOR_EVENTS
 from rover_hil.sections import WHEEL_NAMES, BenchConfig
 
 if TYPE_CHECKING:  # the drivers load only when a bench runs
@@ -226,7 +226,7 @@ class _Bench:
                 self.emcy_seen.setdefault(ev.node_id, []).append(code)
                 if code in self.expect_emcy:
                     continue
-            if ev.kind in FATAL_DRIVE_EVENTS:
+            if ev.kind in FATAL_MOTOR_EVENTS:
                 raise BenchFailure(ev.detail)
         limit = max(3, math.ceil(self.cfg.drives.heartbeat_timeout_ms / 1000 / self.ticker.period))
         for nid in self.watch:
@@ -256,13 +256,13 @@ class _Bench:
         return self.report()
 
     async def _procedure(self) -> None:
-        from drivers.motors import DriveError
+        from drivers.motors import MotorError
 
         r = self._result("enumerate")
         t = time.monotonic()
         try:
             await self.mc.start()
-        except DriveError as e:
+        except MotorError as e:
             r.fail(str(e))
             self._done(r)
             return
@@ -281,7 +281,7 @@ class _Bench:
             for nid in self.motor_ids:
                 await self._motor(nid)
             await self._heartbeat_loss()
-        except (BenchFailure, DriveError) as e:
+        except (BenchFailure, MotorError) as e:
             # A test that failed its limits is concluded already; otherwise the running one
             # failed on an event, a silent node or a drive error.
             cur = self.current
@@ -291,12 +291,12 @@ class _Bench:
             await self._safe_stop()
 
     async def _safe_stop(self) -> None:
-        from drivers.motors import DriveError
+        from drivers.motors import MotorError
 
         self.watch = set()
         try:
             await self.mc.safe_stop()
-        except DriveError as e:
+        except MotorError as e:
             self.events.append({"kind": "safe_stop", "detail": str(e)})
 
     def _identity(self, nid: int) -> dict:

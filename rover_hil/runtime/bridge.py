@@ -179,8 +179,8 @@ class Bridge:
                 if not await self.vo.caught_up(safety.lockstep_stall_limit_s):
                     self._lockstep_stall("visual odometry did not process the cycle's frames")
             vo_items = self.vo.take()
-        for kind, node, detail in self._drain_drive_events():
-            sup.drive_event(t, kind, node, detail)
+        for kind, node, detail in self._drain_motor_events():
+            sup.motor_event(t, kind, node, detail)
         # A node that missed this SYNC: its values are its last ones (marked, not believed).
         sup.feedback_missing(t, fb.stale_nodes)
         # Without a camera there is no VO to lose: the supervisor watches it only with one.
@@ -331,7 +331,7 @@ class Bridge:
         self.result.ended_by = "lockstep_stall"
         raise StopRun
 
-    def _drain_drive_events(self) -> list[tuple[str, int | None, str]]:
+    def _drain_motor_events(self) -> list[tuple[str, int | None, str]]:
         events = []
         for ev in self.io.motors.drain_events():
             events.append((ev.kind, ev.node_id, ev.detail))

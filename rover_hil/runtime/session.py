@@ -73,7 +73,7 @@ class DriveSession:
             self.bridge.supervisor.signal(name)
 
     async def run(self) -> dict:
-        from drivers.motors import DriveError
+        from drivers.motors import MotorError
         from rover_hil.telemetry.recorder import RunRecorder
 
         cfg = self.cfg
@@ -133,7 +133,7 @@ class DriveSession:
                         result = await self.bridge.run()
                     finally:
                         gc.unfreeze()
-                except DriveError as e:
+                except MotorError as e:
                     error = str(e)
         finally:
             if self.progress is not None and hasattr(self.progress, "done"):

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 from rover_hil.sections import Safety
 
-# Drive event kinds (drivers.motors.DriveEvent.kind) that end a run at once.
-FATAL_DRIVE_EVENTS = {"heartbeat_lost", "emcy", "fault", "bus_error", "bus_off", "boot_up"}
+# Motor event kinds (drivers.motors.MotorEvent.kind) that end a run at once.
+FATAL_MOTOR_EVENTS = {"heartbeat_lost", "emcy", "fault", "bus_error", "bus_off", "boot_up"}
 
 
 @dataclass(frozen=True)
@@ -81,9 +81,9 @@ class Supervisor:
         if self.stop is None:
             self.stop = Stop(reason, detail)
 
-    def drive_event(self, t_s: float, kind: str, node_id: int | None, detail: str) -> None:
+    def motor_event(self, t_s: float, kind: str, node_id: int | None, detail: str) -> None:
         self.events.append({"t_s": t_s, "kind": kind, "node_id": node_id, "detail": detail})
-        if kind in FATAL_DRIVE_EVENTS:
+        if kind in FATAL_MOTOR_EVENTS:
             who = f"node {node_id}" if node_id is not None else "bus"
             self._trip(kind, f"{who}: {detail}" if detail else who)
 
