@@ -4,9 +4,12 @@ absolute deadlines (t0 + k T) and records per-loop timing diagnostics.
 
 Two schedulers, one set of step functions:
 - RealtimeScheduler: wall clock (time.monotonic); each loop is its own asyncio task that
-  sleeps to its next absolute deadline (on a timerfd where Linux has one: asyncio.sleep
-  wakes up to 1 ms late, see timerfd.py); a deadline already missed by a whole period is
-  skipped and counted as an overrun, never run in a burst.
+  waits on its own Deadlines: it sleeps to the next absolute deadline (on a timerfd where
+  Linux has one: asyncio.sleep wakes up to 1 ms late, see timerfd.py); a deadline already
+  missed by a whole period is skipped and counted as an overrun, never run in a burst.
+  Deadlines is the one real-time deadline mechanism of the tree: the motor bench's SYNC
+  loop (rover_hil/bench/procedure.py), which pauses between tests for SDO work and so
+  cannot be a step function, waits on one too.
 - LockstepScheduler: simulated clock; the loops run in one task in deadline order (the
   faster loop first at equal deadlines), as fast as the steps allow. With a far end in
   lockstep (it advances one SYNC period per SYNC frame) a run is deterministic.
@@ -21,6 +24,7 @@ import math
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -115,33 +119,54 @@ class LockstepScheduler:
             return
 
 
-class RealtimeScheduler:
-    """Each loop in its own task on absolute wall-clock deadlines."""
+class Wake(NamedTuple):
+    """One deadline met by Deadlines.wait: cycle k of the schedule, its deadline and the
+    clock when the wait returned (at or after the deadline, less than a period late)."""
 
-    def __init__(self, loops: list[Loop], clock: Callable[[], float] = time.monotonic) -> None:
-        self.loops = loops
+    k: int
+    deadline_s: float
+    woke_s: float
+
+
+class Deadlines:
+    """Absolute deadlines t0 + k T of one loop on a monotonic clock. `wait` sleeps to the
+    next one; a deadline the wake is a whole period late for is skipped and counted in
+    `stats` (overruns, runs of them in a row), never caught up in a burst."""
+
+    def __init__(
+        self,
+        stats: LoopStats,
+        clock: Callable[[], float] = time.monotonic,
+        t0: float | None = None,
+    ) -> None:
+        self.stats = stats
+        self.period_s = stats.period_s
         self.clock = clock
-        self.t0 = 0.0
-
-    async def _run_loop(self, loop: Loop, max_time_s: float) -> None:
+        self.t0 = t0  # None: the first wait starts the schedule at once
+        self.k = 0  # the next deadline's cycle index
         # A timerfd reads CLOCK_MONOTONIC: only for the real clock (tests inject their own).
-        timer = open_timer() if self.clock is time.monotonic else None
-        try:
-            await self._deadlines(loop, max_time_s, timer)
-        finally:
-            if timer is not None:
-                timer.close()
+        self.timer: DeadlineTimer | None = open_timer() if clock is time.monotonic else None
 
-    async def _deadlines(self, loop: Loop, max_time_s: float, timer: DeadlineTimer | None) -> None:
-        k = 0
+    def restart(self, t0: float | None = None) -> None:
+        """A new schedule from `t0` (default: the next wait, at once). A pause between two
+        schedules is not an overrun."""
+        self.t0, self.k = t0, 0
+
+    async def wait(self, max_time_s: float = math.inf) -> Wake:
+        """Sleep to the next deadline not yet missed by a whole period; StopRun once its
+        run time k T is past `max_time_s`."""
+        if self.t0 is None:
+            self.t0 = self.clock()
+        period, stats = self.period_s, self.stats
         while True:
-            deadline = self.t0 + k * loop.period_s
-            if k * loop.period_s > max_time_s:
+            k = self.k
+            deadline = self.t0 + k * period
+            if k * period > max_time_s:
                 raise StopRun
             delay = deadline - self.clock()
             if delay > 0:
-                if timer is not None:
-                    await timer.sleep_until(deadline)
+                if self.timer is not None:
+                    await self.timer.sleep_until(deadline)
                 else:
                     await asyncio.sleep(delay)
                 # asyncio may wake a little early (timer granularity): never before the deadline.
@@ -149,21 +174,43 @@ class RealtimeScheduler:
                     await asyncio.sleep(0)
             woke = self.clock()
             lateness = woke - deadline
-            if lateness >= loop.period_s:
-                # A whole period late: skip the missed deadlines instead of bursting.
-                # Skip to the first deadline still in the future; the skipped ones are overruns.
-                missed = int(lateness // loop.period_s) + 1
-                loop.stats.overruns += missed
-                loop.stats.consecutive_overruns += missed
-                loop.stats.peak_consecutive = max(
-                    loop.stats.peak_consecutive, loop.stats.consecutive_overruns
-                )
-                k += missed
+            if lateness >= period:
+                # A whole period late: skip to the first deadline still in the future; the
+                # skipped ones are overruns.
+                missed = int(lateness // period) + 1
+                stats.overruns += missed
+                stats.consecutive_overruns += missed
+                stats.peak_consecutive = max(stats.peak_consecutive, stats.consecutive_overruns)
+                self.k += missed
                 continue
-            loop.stats.consecutive_overruns = 0
-            await loop.step(k, k * loop.period_s)
-            loop.stats.record(lateness, self.clock() - woke, k * loop.period_s)
-            k += 1
+            stats.consecutive_overruns = 0
+            self.k = k + 1
+            return Wake(k, deadline, woke)
+
+    def close(self) -> None:
+        if self.timer is not None:
+            self.timer.close()
+            self.timer = None
+
+
+class RealtimeScheduler:
+    """Each loop in its own task on its own Deadlines on the wall clock."""
+
+    def __init__(self, loops: list[Loop], clock: Callable[[], float] = time.monotonic) -> None:
+        self.loops = loops
+        self.clock = clock
+        self.t0 = 0.0
+
+    async def _run_loop(self, loop: Loop, max_time_s: float) -> None:
+        deadlines = Deadlines(loop.stats, self.clock, self.t0)
+        try:
+            while True:
+                w = await deadlines.wait(max_time_s)
+                t = w.k * loop.period_s
+                await loop.step(w.k, t)
+                loop.stats.record(w.woke_s - w.deadline_s, self.clock() - w.woke_s, t)
+        finally:
+            deadlines.close()
 
     async def run(self, max_time_s: float = math.inf, t0: float | None = None) -> None:
         """`t0`: run time 0 on `clock` (default: now), e.g. read beside a wall-clock stamp."""
