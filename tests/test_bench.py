@@ -3,6 +3,7 @@ simulator, real CANopen frames), with and without injected faults, plus the pure
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import os
@@ -10,6 +11,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -20,6 +22,7 @@ from rover_hil.backends import builtin_sim_io
 from rover_hil.bench import metrics, procedure
 from rover_hil.cli import main
 from rover_hil.faults import parse_fault
+from rover_hil.runtime import loops
 
 pytestmark = pytest.mark.timeout(120)
 ROOT = Path(__file__).resolve().parent.parent
@@ -190,6 +193,75 @@ def test_an_absent_can_device_is_a_usage_error(capsys: pytest.CaptureFixture[str
     assert main(["bench", "--bus", "vcan"]) == 2
     err = capsys.readouterr().err
     assert "vcan0" in err and err.count("\n") == 1
+
+
+# --------------------------------------------------------------------------- the SYNC loop
+def test_the_sync_loop_skips_a_stall_by_the_runtimes_deadline_rule(monkeypatch) -> None:
+    """The bench's SYNCs go out on the bridge's own deadlines (runtime/loops.py Deadlines):
+    after a stall every deadline the wake is a whole period late for is an overrun, and the
+    next SYNC waits for the next deadline still ahead. (The bench's former ticker sent it at
+    once, 15 ms late, and counted 3.) On an injected clock that only sleeping advances, the
+    same fake sleep as tests/test_loops.py's skip test (kept beside each test it drives)."""
+    now = [0.0]
+    real_sleep = asyncio.sleep
+
+    async def fake_sleep(delay: float, *args: object) -> None:
+        now[0] += max(delay, 1e-9)  # sleep(0) too moves time on: the spin-wait ends
+        await real_sleep(0)
+
+    monkeypatch.setattr(asyncio, "sleep", fake_sleep)
+
+    class Master:
+        def __init__(self) -> None:
+            self.syncs: list[float] = []
+
+        def sync(self) -> None:
+            self.syncs.append(now[0])
+
+        def set_targets(self, steering: np.ndarray, rates: np.ndarray) -> None:
+            pass
+
+        async def wait_feedback(self, timeout_s: float) -> str:
+            if len(self.syncs) == 2:
+                now[0] += 0.095  # the answers to SYNC 2 come past four more 20 ms deadlines
+            return "feedback"
+
+    cfg = config.load(bus="sim")
+    assert cfg.control.loops.sensor_hz == 50
+    seen: list[str] = []
+    bench = SimpleNamespace(
+        cfg=cfg, mc=Master(), sent=None, record=lambda t, fb: seen.append(fb),
+        check_events=lambda fb: None,
+    )  # fmt: skip
+    sync_loop = procedure._SyncLoop(bench, clock=lambda: now[0])  # type: ignore[arg-type]
+    assert isinstance(sync_loop.deadlines, loops.Deadlines) and sync_loop.deadlines.timer is None
+
+    async def five() -> None:
+        for _ in range(5):
+            await sync_loop.cycle(lambda: (np.zeros(4), np.zeros(4)))
+
+    asyncio.run(five())
+    assert bench.mc.syncs == pytest.approx([0.0, 0.02, 0.12, 0.14, 0.16])
+    assert len(seen) == 5 and bench.sent is not None
+    s = sync_loop.summary()
+    assert s["overruns"] == 4 and s["syncs"] == 5
+    assert s["lateness_ms"]["max"] == pytest.approx(0.0, abs=1e-3)
+    assert sync_loop.stats.take_peak() == 4
+    # A restart (a pause for SDO work) starts a new schedule: not an overrun, no interval.
+    sync_loop.restart()
+    now[0] += 1.0
+    asyncio.run(five())
+    assert sync_loop.summary()["overruns"] == 4 and len(sync_loop.intervals) == 4 + 4
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="timerfd is Linux only")
+def test_the_sync_loop_sleeps_on_the_runtimes_timerfd_on_the_wall_clock() -> None:
+    bench = SimpleNamespace(cfg=config.load(bus="sim"))
+    sync_loop = procedure._SyncLoop(bench)  # type: ignore[arg-type]
+    timer = sync_loop.deadlines.timer
+    assert timer is not None and timer.fd >= 0
+    sync_loop.close()
+    assert timer.fd == -1
 
 
 # --------------------------------------------------------------------------- analysis

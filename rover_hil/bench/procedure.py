@@ -5,9 +5,9 @@ Enumerate the nodes and read their identity (MotorController.start), then one mo
 time: enable, the motion tests (drive motors: a velocity step and a ramp; steering motors:
 position steps), disable; then the heartbeat-loss reaction of every selected motor at once
 (the master's heartbeat is one for the whole bus) and the recovery. SYNC goes out at
-control.loops.sensor_hz on the wall clock from the bench's own SYNC timer (_Ticker); motion figures are
-on SYNC time (k-th SYNC at k T, the drives' time base), heartbeat reactions and state
-changes on the wall clock. Limits and test signals: config/drives.yaml `bench:`. The first
+control.loops.sensor_hz on the wall clock, on the deadlines of the bridge's real-time loops
+(rover_hil.runtime.loops.Deadlines); motion figures are on SYNC time (k-th SYNC at k T, the
+drives' time base), heartbeat reactions and state changes on the wall clock. Limits and test signals: config/drives.yaml `bench:`. The first
 failure safe-stops every drive and ends the procedure; the remaining tests are reported as
 skipped. docs/bench.md.
 """
@@ -32,6 +32,7 @@ from rover_hil.bench.results import FAIL, PASS, SKIP, BenchFailure, Check, TestR
 from rover_hil.config import Config
 from rover_hil.errors import ConfigError, UsageError
 from rover_hil.faults import FaultSpec
+from rover_hil.runtime.loops import Deadlines, LoopStats
 from rover_hil.runtime.supervisor import FATAL_MOTOR_EVENTS
 from rover_hil.sections import WHEEL_NAMES, BenchConfig
 
@@ -43,76 +44,72 @@ HEARTBEAT_EMCY = 0x8130  # CiA 301 heartbeat error: what a drive sends on master
 
 
 # --------------------------------------------------------------------------- the SYNC loop
-class _Ticker:
-    """The bench's own SYNC timer: absolute deadlines t0 + k T on the wall clock; a deadline
-    missed by a whole period is skipped and counted, never caught up in a burst."""
+class _SyncLoop:
+    """The bench's SYNC loop on the runtime's deadlines (rover_hil.runtime.loops.Deadlines:
+    t0 + k T on the wall clock, a timerfd sleep, a deadline missed by a whole period skipped
+    and counted, never caught up in a burst). The procedure drives it a cycle at a time and
+    restarts the schedule after each pause for SDO work."""
 
-    def __init__(self, bench: _Bench) -> None:
+    def __init__(self, bench: _Bench, clock: Callable[[], float] = time.monotonic) -> None:
         self.bench = bench
+        self.clock = clock
         self.period = 1.0 / bench.cfg.control.loops.sensor_hz
-        self.next: float | None = None
-        self.sync_times: list[float] = []  # wall times of consecutive SYNCs (one schedule)
-        self.intervals: list[float] = []
-        self.lateness: list[float] = []
-        self.overruns = 0
+        # lateness: SYNC sent - deadline; exec: SYNC sent -> the nodes' answers
+        self.stats = LoopStats("sync", self.period)
+        self.deadlines = Deadlines(self.stats, clock)
+        self.sync_times: list[float] = []  # clock times of every SYNC sent
+        self.intervals: list[float] = []  # between consecutive SYNCs of one schedule
+        self._first = True  # the next SYNC starts a schedule: no interval before it
 
     def restart(self) -> None:
-        """A pause for SDO work: the next tick starts a new schedule (not an overrun)."""
-        self.next = None
+        """A pause for SDO work: the next cycle starts a new schedule (not an overrun)."""
+        self.deadlines.restart()
+        self._first = True
 
-    async def tick(self, targets: Callable[[float], tuple[np.ndarray, np.ndarray]] | None):
+    async def cycle(self, targets: Callable[[], tuple[np.ndarray, np.ndarray]] | None) -> Any:
         """Wait for the next deadline, send the targets (RPDOs; None: none) and one SYNC,
-        return (deadline, feedback)."""
+        return the feedback."""
         mc = self.bench.mc
-        now = time.monotonic()
-        if self.next is None:
-            self.next = now
-            prev = None
-        else:
-            prev = self.next
-            self.next += self.period
-            if now - self.next >= self.period:
-                missed = int((now - self.next) // self.period)
-                self.overruns += missed
-                self.next += missed * self.period
-            delay = self.next - time.monotonic()
-            if delay > 0:
-                await asyncio.sleep(delay)
+        wake = await self.deadlines.wait()
         if targets is not None:
-            sent = targets(self.next)
+            sent = targets()
             mc.set_targets(*sent)
             self.bench.sent = sent
-        t_sync = time.monotonic()
+        t_sync = self.clock()
         mc.sync()
-        self.lateness.append(t_sync - self.next)
-        if prev is not None and self.sync_times:
+        if not self._first:
             self.intervals.append(t_sync - self.sync_times[-1])
+        self._first = False
         self.sync_times.append(t_sync)
         fb = await mc.wait_feedback(self.bench.cfg.control.safety.feedback_timeout_s)
+        self.stats.record(t_sync - wake.deadline_s, self.clock() - t_sync)
         self.bench.record(t_sync, fb)
         self.bench.check_events(fb)
-        return self.next, fb
+        return fb
+
+    def close(self) -> None:
+        self.deadlines.close()
 
     def summary(self) -> dict:
-        def stats(xs: list[float]) -> dict:
-            if not xs:
+        def stats(xs_ms: list[float]) -> dict:
+            if not xs_ms:
                 return {"p50": None, "p99": None, "max": None}
-            a = np.asarray(xs) * 1e3
+            a = np.asarray(xs_ms)
             return {
                 "p50": round(float(np.percentile(a, 50)), 3),
                 "p99": round(float(np.percentile(a, 99)), 3),
                 "max": round(float(a.max()), 3),
             }
 
-        iv = np.asarray(self.intervals)
+        iv = np.asarray(self.intervals) * 1e3
         return {
             "period_ms": round(self.period * 1e3, 6),
             "syncs": len(self.sync_times),
-            "interval_ms": stats(self.intervals),
-            "interval_min_ms": round(float(iv.min()) * 1e3, 3) if iv.size else None,
-            "jitter_ms": stats(list(np.abs(iv - self.period))) if iv.size else stats([]),
-            "lateness_ms": stats(self.lateness),
-            "overruns": self.overruns,
+            "interval_ms": stats(list(iv)),
+            "interval_min_ms": round(float(iv.min()), 3) if iv.size else None,
+            "jitter_ms": stats(list(np.abs(iv - self.period * 1e3))),
+            "lateness_ms": stats(self.stats.lateness_ms),
+            "overruns": self.stats.overruns,
         }
 
 
@@ -141,7 +138,7 @@ class _Bench:
         }
         self.mc: Any = None
         self.current: TestResult | None = None  # the test in progress
-        self.ticker = _Ticker(self)
+        self.sync_loop = _SyncLoop(self)
         self.steer_tgt = np.zeros(4)
         self.wheel_tgt = np.zeros(4)
         self.watch: set[int] = set()  # nodes whose TPDO answers are required
@@ -228,7 +225,9 @@ class _Bench:
                     continue
             if ev.kind in FATAL_MOTOR_EVENTS:
                 raise BenchFailure(ev.detail)
-        limit = max(3, math.ceil(self.cfg.drives.heartbeat_timeout_ms / 1000 / self.ticker.period))
+        limit = max(
+            3, math.ceil(self.cfg.drives.heartbeat_timeout_ms / 1000 / self.sync_loop.period)
+        )
         for nid in self.watch:
             if fb.fresh.get(nid):
                 self.silent[nid] = 0
@@ -246,6 +245,7 @@ class _Bench:
             try:
                 await self._procedure()
             finally:
+                self.sync_loop.close()
                 try:
                     await self.mc.close()
                 except Exception as e:  # closing must not hide the outcome
@@ -328,8 +328,8 @@ class _Bench:
     async def _answer(self, nid: int) -> Any:
         """One SYNC after SDO work, and the node's answer to it even if the master does not
         expect one (a disabled node is not awaited by wait_feedback)."""
-        self.ticker.restart()
-        _, fb = await self.ticker.tick(lambda _now: (self.steer_tgt, self.wheel_tgt))
+        self.sync_loop.restart()
+        fb = await self.sync_loop.cycle(lambda: (self.steer_tgt, self.wheel_tgt))
         deadline = time.monotonic() + self.cfg.control.safety.feedback_timeout_s
         while not fb.fresh.get(nid) and time.monotonic() < deadline:
             await asyncio.sleep(0.002)
@@ -344,12 +344,12 @@ class _Bench:
         own time base (the simulator advances exactly one period per SYNC; a real drive
         assumes the SYNC period in its cyclic modes), so a late SYNC on a loaded host does
         not show as a slow motor. SYNC jitter is measured and reported separately."""
-        period = self.ticker.period
+        period = self.sync_loop.period
         ts, tg, ys = [], [], []
         k = 0
         while True:
             t = k * period
-            _, fb = await self.ticker.tick(lambda _now, t=t: self._targets(nid, target(t)))
+            fb = await self.sync_loop.cycle(lambda t=t: self._targets(nid, target(t)))
             if fb.fresh.get(nid):
                 state = fb.state[nid]
                 if state != "OPERATION ENABLED":
@@ -363,13 +363,13 @@ class _Bench:
         return np.asarray(ts), np.asarray(tg), np.asarray(ys)
 
     async def _motor(self, nid: int) -> None:
-        bc = self.limits
+        limits = self.limits
         ed = self._result(f"node {nid} enable/disable")
         self.watch = set()
         t = time.monotonic()
         await self.mc.enable(nid)
-        self.ticker.restart()
-        _, fb = await self.ticker.tick(lambda _now: self._targets(nid, 0.0))
+        self.sync_loop.restart()
+        fb = await self.sync_loop.cycle(lambda: self._targets(nid, 0.0))
         enable_s = time.monotonic() - t
         if fb.state.get(nid) != "OPERATION ENABLED":
             raise BenchFailure(f"node {nid}: TPDO shows {fb.state.get(nid)} after enable")
@@ -389,25 +389,27 @@ class _Bench:
         i = self.wheel[nid]
         rate = fb.wheel_rate_rad_s[i] if self.kind[nid] == "drive" else fb.steering_rate_rad_s[i]
         ed.checks = [
-            Check("enable_s", enable_s, bc.enable_max_s, "<=", "s"),
-            Check("disable_s", disable_s, bc.disable_max_s, "<=", "s"),
+            Check("enable_s", enable_s, limits.enable_max_s, "<=", "s"),
+            Check("disable_s", disable_s, limits.disable_max_s, "<=", "s"),
             Check("disabled", fb.state.get(nid) == "SWITCH ON DISABLED", True, "=="),
-            Check("rate_at_rest_rad_s", abs(float(rate)), bc.standstill_rad_s, "<=", "rad_s"),
+            Check("rate_at_rest_rad_s", abs(float(rate)), limits.standstill_rad_s, "<=", "rad_s"),
         ]
         self._done(ed)
         if ed.status == FAIL:
             raise BenchFailure(f"node {nid}: {ed.detail}")
 
     async def _velocity_tests(self, nid: int) -> None:
-        bc = self.limits
-        v = bc.drive_step_rad_s
+        limits = self.limits
+        v = limits.drive_step_rad_s
         r = self._result(f"node {nid} velocity step")
-        t, _, y = await self._profile(nid, bc.drive_step_hold_s, lambda _t: v)
+        t, _, y = await self._profile(nid, limits.drive_step_hold_s, lambda _t: v)
         rise = rise_time(t, y, 0.0, v)
-        sse = steady_error(t, y, v, bc.drive_step_hold_s - bc.steady_window_s)
+        sse = steady_error(t, y, v, limits.drive_step_hold_s - limits.steady_window_s)
         r.checks = [
-            Check("rise_time_s", rise, bc.rise_time_max_s, "<=", "s"),
-            Check("steady_state_error_rad_s", sse, bc.steady_state_error_max_rad_s, "<=", "rad_s"),
+            Check("rise_time_s", rise, limits.rise_time_max_s, "<=", "s"),
+            Check(
+                "steady_state_error_rad_s", sse, limits.steady_state_error_max_rad_s, "<=", "rad_s"
+            ),
         ]
         r.figures = {"overshoot_pct": overshoot_pct(y, 0.0, v), "samples": int(t.size)}
         self._done(r)
@@ -415,32 +417,36 @@ class _Bench:
             raise BenchFailure(f"node {nid} velocity step: {r.detail}")
 
         r = self._result(f"node {nid} velocity ramp")
-        ramp_s = 2 * v / bc.drive_ramp_rad_s2
-        total = ramp_s + bc.drive_ramp_hold_s
-        t, tg, y = await self._profile(nid, total, lambda t: max(-v, v - bc.drive_ramp_rad_s2 * t))
+        ramp_s = 2 * v / limits.drive_ramp_rad_s2
+        total = ramp_s + limits.drive_ramp_hold_s
+        t, tg, y = await self._profile(
+            nid, total, lambda t: max(-v, v - limits.drive_ramp_rad_s2 * t)
+        )
         sel = (t >= 0.5 * ramp_s) & (t <= ramp_s)
         err = float(np.max(np.abs(tg[sel] - y[sel]))) if np.any(sel) else None
-        sse = steady_error(t, y, -v, total - bc.steady_window_s)
+        sse = steady_error(t, y, -v, total - limits.steady_window_s)
         r.checks = [
-            Check("ramp_error_rad_s", err, bc.ramp_error_max_rad_s, "<=", "rad_s"),
-            Check("steady_state_error_rad_s", sse, bc.steady_state_error_max_rad_s, "<=", "rad_s"),
+            Check("ramp_error_rad_s", err, limits.ramp_error_max_rad_s, "<=", "rad_s"),
+            Check(
+                "steady_state_error_rad_s", sse, limits.steady_state_error_max_rad_s, "<=", "rad_s"
+            ),
         ]
-        r.figures = {"ramp_s": ramp_s, "ramp_rad_s2": bc.drive_ramp_rad_s2}
+        r.figures = {"ramp_s": ramp_s, "ramp_rad_s2": limits.drive_ramp_rad_s2}
         self._done(r)
         if r.status == FAIL:
             raise BenchFailure(f"node {nid} velocity ramp: {r.detail}")
 
     async def _position_tests(self, nid: int) -> None:
-        bc = self.limits
+        limits = self.limits
         r = self._result(f"node {nid} position steps")
-        step = math.radians(bc.steer_step_deg)
-        band = math.radians(bc.settle_band_deg)
+        step = math.radians(limits.steer_step_deg)
+        band = math.radians(limits.settle_band_deg)
         prev = 0.0
         settle_all: list[float | None] = []
         over_all: list[float] = []
         steps = []
         for tgt in (step, -step, 0.0):
-            t, _, y = await self._profile(nid, bc.steer_step_hold_s, lambda _t, g=tgt: g)
+            t, _, y = await self._profile(nid, limits.steer_step_hold_s, lambda _t, g=tgt: g)
             st = settle_time(t, y, tgt, band)
             ov = overshoot_pct(y, prev, tgt)
             settle_all.append(st)
@@ -457,8 +463,8 @@ class _Bench:
             prev = tgt
         worst = None if any(s is None for s in settle_all) else max(settle_all)  # type: ignore[type-var]
         r.checks = [
-            Check("settle_time_s", worst, bc.settle_time_max_s, "<=", "s"),
-            Check("overshoot_pct", max(over_all), bc.overshoot_max_pct, "<=", "pct"),
+            Check("settle_time_s", worst, limits.settle_time_max_s, "<=", "s"),
+            Check("overshoot_pct", max(over_all), limits.overshoot_max_pct, "<=", "pct"),
         ]
         r.figures = {"steps": steps}
         self._done(r)
@@ -467,25 +473,25 @@ class _Bench:
 
     # ----------------------------------------------------------------- heartbeat loss
     async def _heartbeat_loss(self) -> None:
-        bc = self.limits
+        limits = self.limits
         d = self.cfg.drives
         ids = self.motor_ids
         self.current = self.results[f"node {ids[0]} heartbeat loss"]
         for nid in ids:
             await self.mc.enable(nid)
-        rate = bc.heartbeat_test_rate_rad_s
+        rate = limits.heartbeat_test_rate_rad_s
         for nid in ids:
             if self.kind[nid] == "drive":
                 self._targets(nid, rate)
         self.watch = set(ids)
         self.silent = {}
-        self.ticker.restart()
-        spin_s = rate / d.drive_profile_accel_rad_s2 + bc.steady_window_s
+        self.sync_loop.restart()
+        spin_s = rate / d.drive_profile_accel_rad_s2 + limits.steady_window_s
         t_end = time.monotonic() + spin_s
         while time.monotonic() < t_end:
-            await self.ticker.tick(lambda _now: (self.steer_tgt, self.wheel_tgt))
+            await self.sync_loop.cycle(lambda: (self.steer_tgt, self.wheel_tgt))
         qs_ramp_s = rate / d.quick_stop_decel_rad_s2
-        limit = d.heartbeat_timeout_ms / 1000.0 + qs_ramp_s + bc.heartbeat_stop_margin_s
+        limit = d.heartbeat_timeout_ms / 1000.0 + qs_ramp_s + limits.heartbeat_stop_margin_s
         self.expect_emcy = {HEARTBEAT_EMCY}
         self.emcy_seen = {}
         reaction: dict[int, float] = {}
@@ -499,13 +505,13 @@ class _Bench:
         # SYNC whose answer shows it). The quick-stop ramp after it is counted in SYNC time,
         # the drives' own time base (as the motion tests are).
         self.mc.suspend_heartbeat()
-        period = self.ticker.period
+        period = self.sync_loop.period
         k = 0
         react_k: dict[int, int] = {}
         while True:
-            _, fb = await self.ticker.tick(None)
+            fb = await self.sync_loop.cycle(None)
             k += 1
-            t_sync = self.ticker.sync_times[-1] - t_suspend
+            t_sync = self.sync_loop.sync_times[-1] - t_suspend
             for nid in ids:
                 if not fb.fresh.get(nid) or nid in stopped:
                     continue
@@ -519,7 +525,7 @@ class _Bench:
                         if self.kind[nid] == "drive"
                         else fb.steering_rate_rad_s[i]
                     )
-                    if abs(float(speed)) <= bc.standstill_rad_s:
+                    if abs(float(speed)) <= limits.standstill_rad_s:
                         stopped[nid] = reaction[nid] + (k - react_k[nid]) * period
             if all(n in stopped and HEARTBEAT_EMCY in self.emcy_seen.get(n, []) for n in ids):
                 break
@@ -552,9 +558,9 @@ class _Bench:
         recover_s = time.monotonic() - t
         self.watch = set(ids)
         self.silent = {}
-        self.ticker.restart()
+        self.sync_loop.restart()
         for _ in range(3):
-            _, fb = await self.ticker.tick(lambda _now: (self.steer_tgt, self.wheel_tgt))
+            fb = await self.sync_loop.cycle(lambda: (self.steer_tgt, self.wheel_tgt))
         enabled = all(fb.state.get(n) == "OPERATION ENABLED" and fb.fresh.get(n) for n in ids)
         r.checks = [
             Check("recover_s", recover_s, d.boot_timeout_s, "<=", "s"),
@@ -580,7 +586,7 @@ class _Bench:
             "passed": not failed and all(r.status == PASS for r in tests),
             "failed": failed,
             "skipped": [r.name for r in tests if r.status == SKIP],
-            "sync": self.ticker.summary(),
+            "sync": self.sync_loop.summary(),
             "events": self.events[-200:],
             "duration_s": round(time.monotonic() - self.t0, 3),
         }
@@ -597,33 +603,33 @@ def _emcy_code(detail: str) -> int:
 # --------------------------------------------------------------------------- entry points
 def check_bench_config(cfg: Config) -> BenchConfig:
     """The bench: section must exist and fit the rover's limits (ConfigError otherwise)."""
-    bc = cfg.drives.bench
+    limits = cfg.drives.bench
     where = "config/drives.yaml: bench"
-    if bc is None:
+    if limits is None:
         raise ConfigError(f"{where}: missing section (rover-hil bench needs its limits)")
     lim = cfg.rover.limits
-    if bc.drive_step_rad_s > lim.wheel_rate_max_rad_s:
+    if limits.drive_step_rad_s > lim.wheel_rate_max_rad_s:
         raise ConfigError(
             f"{where}.drive_step_rad_s: must be <= rover limits.wheel_rate_max_rad_s "
-            f"{lim.wheel_rate_max_rad_s:g} (got {bc.drive_step_rad_s:g})"
+            f"{lim.wheel_rate_max_rad_s:g} (got {limits.drive_step_rad_s:g})"
         )
-    if bc.heartbeat_test_rate_rad_s > lim.wheel_rate_max_rad_s:
+    if limits.heartbeat_test_rate_rad_s > lim.wheel_rate_max_rad_s:
         raise ConfigError(
             f"{where}.heartbeat_test_rate_rad_s: must be <= rover limits.wheel_rate_max_rad_s "
-            f"{lim.wheel_rate_max_rad_s:g} (got {bc.heartbeat_test_rate_rad_s:g})"
+            f"{lim.wheel_rate_max_rad_s:g} (got {limits.heartbeat_test_rate_rad_s:g})"
         )
-    if bc.steer_step_deg > lim.steering_max_deg:
+    if limits.steer_step_deg > lim.steering_max_deg:
         raise ConfigError(
             f"{where}.steer_step_deg: must be <= rover limits.steering_max_deg "
-            f"{lim.steering_max_deg:g} (got {bc.steer_step_deg:g})"
+            f"{lim.steering_max_deg:g} (got {limits.steer_step_deg:g})"
         )
     for key in ("drive_step_hold_s", "drive_ramp_hold_s", "steer_step_hold_s"):
-        if bc.steady_window_s >= getattr(bc, key):
+        if limits.steady_window_s >= getattr(limits, key):
             raise ConfigError(
-                f"{where}.steady_window_s: must be < {key} {getattr(bc, key):g} "
-                f"(got {bc.steady_window_s:g})"
+                f"{where}.steady_window_s: must be < {key} {getattr(limits, key):g} "
+                f"(got {limits.steady_window_s:g})"
             )
-    return bc
+    return limits
 
 
 def select_motors(cfg: Config, requested: Sequence[int]) -> list[int]:
