@@ -32,7 +32,7 @@ from rover_hil.bench.results import FAIL, PASS, SKIP, BenchFailure, Check, TestR
 from rover_hil.config import Config
 from rover_hil.errors import ConfigError, UsageError
 from rover_hil.faults import FaultSpec
-from rover_hil.runtime.loops import Deadlines, LoopStats
+from rover_hil.runtime.loops import Deadlines, LoopStats, percentiles
 from rover_hil.runtime.supervisor import FATAL_MOTOR_EVENTS
 from rover_hil.sections import WHEEL_NAMES, BenchConfig
 
@@ -91,24 +91,14 @@ class _SyncLoop:
         self.deadlines.close()
 
     def summary(self) -> dict:
-        def stats(xs_ms: list[float]) -> dict:
-            if not xs_ms:
-                return {"p50": None, "p99": None, "max": None}
-            a = np.asarray(xs_ms)
-            return {
-                "p50": round(float(np.percentile(a, 50)), 3),
-                "p99": round(float(np.percentile(a, 99)), 3),
-                "max": round(float(a.max()), 3),
-            }
-
         iv = np.asarray(self.intervals) * 1e3
         return {
             "period_ms": round(self.period * 1e3, 6),
             "syncs": len(self.sync_times),
-            "interval_ms": stats(list(iv)),
+            "interval_ms": percentiles(iv, 3),
             "interval_min_ms": round(float(iv.min()), 3) if iv.size else None,
-            "jitter_ms": stats(list(np.abs(iv - self.period * 1e3))),
-            "lateness_ms": stats(self.stats.lateness_ms),
+            "jitter_ms": percentiles(np.abs(iv - self.period * 1e3), 3),
+            "lateness_ms": percentiles(self.stats.lateness_ms, 3),
             "overruns": self.stats.overruns,
         }
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -61,23 +61,26 @@ class LoopStats:
         self.exec_ms.append(exec_s * 1e3)
 
     def summary(self) -> dict:
-        def pct(xs: list[float]) -> dict:
-            if not xs:
-                return {"p50": None, "p99": None, "max": None}
-            a = np.asarray(xs)
-            return {
-                "p50": round(float(np.percentile(a, 50)), 4),
-                "p99": round(float(np.percentile(a, 99)), 4),
-                "max": round(float(a.max()), 4),
-            }
-
         return {
             "period_ms": round(self.period_s * 1e3, 6),
             "cycles": self.cycles,
-            "lateness_ms": pct(self.lateness_ms),
-            "exec_ms": pct(self.exec_ms),
+            "lateness_ms": percentiles(self.lateness_ms),
+            "exec_ms": percentiles(self.exec_ms),
             "overruns": self.overruns,
         }
+
+
+def percentiles(xs: Sequence[float], digits: int = 4) -> dict[str, float | None]:
+    """p50, p99 and max of timing figures, rounded (all None for none): the loops' summary
+    and the bench's SYNC record."""
+    if len(xs) == 0:
+        return {"p50": None, "p99": None, "max": None}
+    a = np.asarray(xs, dtype=float)
+    return {
+        "p50": round(float(np.percentile(a, 50)), digits),
+        "p99": round(float(np.percentile(a, 99)), digits),
+        "max": round(float(a.max()), digits),
+    }
 
 
 @dataclass
