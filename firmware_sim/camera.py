@@ -409,7 +409,10 @@ class CameraSim:
         vy_m_s: float = 0.0,
         yaw_rate_rad_s: float = 0.0,
     ) -> list[tuple[np.ndarray, float, int]]:
-        """Frames due up to time t_s. Velocities (vx, vy) are in the slope frame."""
+        """Frames due up to time t_s. Velocities (vx, vy) are in the slope frame.
+
+        The pose arguments are render()'s, velocities in the slope frame here (step turns
+        them into render's body frame per frame): alike signatures, two frames of reference."""
         out = []
         while self._next_k * self.period_s <= t_s + 1e-12:  # 1e-12: float slack on exact ticks
             tf = self._next_k * self.period_s

@@ -150,6 +150,8 @@ class PackedForceTable:
         c[1] = w
         c[2] = slip_ratio
         np.abs(b, out=c[3])
+        # The index steps of the controller's WheelForceTable.evaluate (rover_hil/physics/
+        # lut.py), one axis more; kept apart so neither table pays for a generic N-D form.
         np.maximum(c, self._lo, out=c)
         c[1::2] = np.sqrt(c[1::2])
         np.minimum(c, self._hi, out=c)

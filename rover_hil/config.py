@@ -64,7 +64,9 @@ class Config:
     config_dir: Path = field(compare=False)
 
     def controller(self) -> ControllerConfig:
-        """The controller's own sections (make_controller takes these, never the Config)."""
+        """The controller's own sections (make_controller takes these, never the Config),
+        named field by field (a keyword construction: the `duplicates` report pairs it by
+        shape with others, e.g. terramechanics' soil parameters)."""
         c = self.control
         return ControllerConfig(
             rover=self.rover,

@@ -147,6 +147,9 @@ class WheelForceTable:
         c[1] = s.reshape(-1)
         np.abs(b.reshape(-1), out=c[2])
         # Axis coordinates: sqrt(W), s, sqrt(|beta|); clipped to the table, then to index units.
+        # firmware_sim/field.py's PackedForceTable repeats these index steps on a 4-D table
+        # (packing first): the core cannot import the simulator, and a shared N-D helper
+        # would add numpy calls to the controller's every evaluation (written for 4 wheels).
         np.maximum(c, self._clip_lo, out=c)
         c[0::2] = np.sqrt(c[0::2])
         np.minimum(c, self._clip_hi, out=c)

@@ -340,6 +340,8 @@ class Bridge:
         return events
 
     # ----------------------------------------------------------------- telemetry taps
+    # One rec.log(topic, t, payload) per topic, each payload built field by field: alike by
+    # shape (the `duplicates` report pairs them), each a different topic of topics.py.
     def _record_sensor(self, t, fb, est, pp, theta_e, gyro_s, incl_s, vo_items) -> None:
         rec = self.rec
         rec.log_pose(tp.POSE.name, t, est.x_m, est.y_m, est.yaw_rad)

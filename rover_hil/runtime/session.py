@@ -52,6 +52,8 @@ class DriveSession:
         start_warnings: list[str] | None = None,
         live: Any | None = None,
     ) -> None:
+        # The arguments kept one attribute each (the `duplicates` report pairs this list by
+        # shape with other constructors that keep theirs, e.g. drivers/can_bus.PeriodicTask).
         self.cfg = cfg
         self.path = path
         self.io = io

@@ -16,6 +16,10 @@ their panels; tests/test_topics.py holds them equal, field by field, to the sche
 foxglove-sdk package ships (a Foxglove timestamp is {sec, nsec} here, as in Foxglove's JSON
 and the SDK's Python types).
 
+The payloads are declarations, one frozen dataclass per message: their field lines look
+alike by design (the `duplicates` report lists them as same-shape pairs, as it does
+rover_hil/sections.py's config sections).
+
 Units: SI and radians unless a field name says otherwise. Wheel lists are 4 long in the
 order 1 front-left, 2 rear-left, 3 rear-right, 4 front-right; NaN is written as null.
 """
