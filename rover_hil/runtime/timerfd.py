@@ -2,10 +2,10 @@
 resolution, through a Linux timerfd watched by the event loop.
 
 asyncio.sleep wakes up to a whole millisecond late: the loop's epoll timeout is in whole
-ms, rounded up (facts: stdlib asyncio lateness p50 0.65-0.71 ms, asyncio + timerfd 0.11 ms,
-a bare thread in time.sleep 0.12 ms). `DeadlineTimer.sleep_until` is the real-time
-scheduler's sleep; where timerfd is missing (not Linux) `open_timer` returns None and the
-scheduler keeps asyncio.sleep.
+ms, rounded up; a timerfd wakes at the kernel timer's resolution, as a bare thread in
+time.sleep does (the figures: docs/PERFORMANCE.md, "Changes", item 8).
+`DeadlineTimer.sleep_until` is the sleep of rover_hil.runtime.loops.Deadlines; where timerfd
+is missing (not Linux) `open_timer` returns None and Deadlines keeps asyncio.sleep.
 """
 
 from __future__ import annotations
