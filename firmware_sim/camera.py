@@ -89,8 +89,8 @@ class SandTexture:
         self._noise: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
         self._tiles: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
         # Tiles are also made ahead of the view in a worker thread (prefetch): made on demand
-        # they stall the frame that first needs them (measured 100-220 ms for a column of
-        # tiles on a busy host), and in lockstep that stall holds up the whole simulator.
+        # they stall the frame that first needs them (docs/simulator.md, "Camera texture
+        # tiles"), and in lockstep that stall holds up the whole simulator.
         self._lock = threading.RLock()
         self._pool: ThreadPoolExecutor | None = None
         self._queued: set[tuple[int, int]] = set()
