@@ -22,7 +22,8 @@ class Reason:
 
 EXIT_REASONS: dict[str, Reason] = {
     # The run did what it was asked.
-    "path_end": Reason(EXIT_OK, "reached the end of the path"),
+    # The bridge can only judge its own estimate; the simulator's truth may differ.
+    "path_end": Reason(EXIT_OK, "the estimated pose reached the end of the path"),
     "duration": Reason(EXIT_OK, "ran for the --duration asked"),
     # Stopped on purpose.
     "signal": Reason(EXIT_FAILED, "stopped by a signal (Ctrl-C or SIGTERM): motors stopped"),
