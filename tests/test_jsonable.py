@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -29,3 +30,15 @@ def test_numpy_tuples_keys_and_non_finite_become_plain_json() -> None:
 def test_digits_round_floats_only() -> None:
     assert jsonable({"x": [1.23456789, np.float32(0.5), 12]}, digits=3) == {"x": [1.235, 0.5, 12]}
     assert jsonable(np.float64(math.nan), digits=3) is None
+
+
+def test_dataclasses_become_their_fields() -> None:
+    from rover_hil import stats
+
+    out = jsonable(
+        {"s": stats.describe([1.0, 2.0, 4.0]), "t": stats.paired_t([1, 2, 3], [1, 2, 3])}
+    )
+    assert out["s"]["n"] == 3 and out["s"]["mean"] == 7.0 / 3.0
+    assert set(out["t"]) == {f.name for f in dataclasses.fields(stats.PairedTest)}
+    json.dumps(out, allow_nan=False)  # a zero difference gives a NaN statistic: null here
+    assert jsonable(stats.Summary) is stats.Summary  # a class is not an instance

@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from rover_hil import stats
+from rover_hil.jsonable import jsonable
 from rover_hil.sweep.runner import Job, LocalPool, RunSettings
 
 RUN_TIME_LIMIT_S = 3600.0  # a run is about 35-120 s; a stuck one is reported, not waited on
@@ -198,18 +199,6 @@ def table(result: dict[str, Any], slopes: list[float] | None, test: str = "t") -
     return "\n".join(lines)
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, stats.Summary | stats.PairedTest):
-        return {k: _jsonable(v) for k, v in obj.__dict__.items()}
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and obj != obj:
-        return None
-    return obj
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     extra: list[str] = []
@@ -284,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
             "dropped": [[sl, s, ends] for (sl, s), ends in dropped.items()],
             "exit_reasons": exits,
         }
-    (out / "compare.json").write_text(json.dumps(_jsonable(report), indent=2))
+    (out / "compare.json").write_text(json.dumps(jsonable(report), indent=2))
     return 0
 
 
