@@ -22,7 +22,7 @@ class Reason:
 
 EXIT_REASONS: dict[str, Reason] = {
     # The run did what it was asked.
-    # The bridge can only judge its own estimate; the simulator's truth may differ.
+    # The bridge can only judge its own estimate; the true pose may differ.
     "path_end": Reason(EXIT_OK, "the estimated pose reached the end of the path"),
     "duration": Reason(EXIT_OK, "ran for the --duration asked"),
     # Stopped on purpose.
