@@ -173,6 +173,36 @@ def test_the_simulator_word_check_can_fail() -> None:
         assert not _simulator_words(text), text
 
 
+# --------------------------------------------------------------------------- one deadline mechanism
+DEADLINES_HOME = {"rover_hil/runtime/loops.py", "rover_hil/runtime/timerfd.py"}
+# What a wall-clock deadline loop of its own would need: the timerfd, or skip counting.
+DEADLINE_CODE = re.compile(r"\bopen_timer\(|\.sleep_until\(|\boverruns\s*\+=")
+
+
+def _deadline_code(text: str) -> list[str]:
+    return [m.group(0) for m in DEADLINE_CODE.finditer(text)]
+
+
+def test_one_real_time_deadline_mechanism() -> None:
+    """Periodic loops on the wall clock wait on rover_hil.runtime.loops.Deadlines (the
+    real-time scheduler's loops and the bench's SYNC): no module keeps deadlines of its own."""
+    offenders = []
+    for folder in ("rover_hil", "drivers", "firmware_sim"):
+        for f in _py_files(folder):
+            rel = str(f.relative_to(ROOT))
+            if rel not in DEADLINES_HOME and _deadline_code(f.read_text()):
+                offenders.append(f"{rel}: {_deadline_code(f.read_text())}")
+    assert offenders == []
+    assert "Deadlines" in (ROOT / "rover_hil/bench/procedure.py").read_text()
+
+
+def test_the_deadline_check_can_fail() -> None:
+    # the bench's former ticker counted its own skips
+    assert _deadline_code("                self.overruns += missed")
+    assert _deadline_code("timer = open_timer()") and _deadline_code("await t.sleep_until(d)")
+    assert not _deadline_code("stats.overrun_bytes += 3")
+
+
 def test_runtime_never_imports_the_commands() -> None:
     """The CLI wires the runtime, never the other way round (no import cycle)."""
     offenders = []
