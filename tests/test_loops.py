@@ -82,3 +82,28 @@ def test_a_skip_of_several_deadlines_is_seen_as_that_many_in_a_row(monkeypatch) 
     assert loop.stats.consecutive_overruns == 0  # over by the end
     assert loop.stats.take_peak() == 4
     assert loop.stats.take_peak() == 0  # taken
+
+
+def test_a_host_whose_wakes_are_always_a_period_late_still_runs_the_loop(monkeypatch) -> None:
+    """Seen in an overloaded VM: every timer wake came a period or more late, so a rule that
+    only ever skipped to the next future deadline never ran the sensor loop (nor the
+    supervisor inside it). After one skip a late wake runs the loop, for its latest deadline."""
+    now = [0.0]
+    real_sleep = asyncio.sleep
+
+    async def late_sleep(delay: float, *args: object) -> None:
+        now[0] += max(delay, 0.0) + (0.03 if delay > 0 else 1e-9)  # 1.5 periods late
+        await real_sleep(0)
+
+    monkeypatch.setattr(asyncio, "sleep", late_sleep)
+    ran: list[float] = []
+
+    async def step(k: int, t: float) -> None:
+        ran.append(t)
+
+    loop = Loop("sensor", 0.02, step)
+    asyncio.run(RealtimeScheduler([loop], clock=lambda: now[0]).run(max_time_s=1.0))
+    assert len(ran) >= 10  # every second wake at the least
+    assert loop.stats.overruns >= 20
+    assert all(0.0 <= lat < 20.0 for lat in loop.stats.lateness_ms)  # less than a period late
+    assert ran == sorted(ran) and all(t <= 1.0 for t in ran)

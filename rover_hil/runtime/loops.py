@@ -6,7 +6,8 @@ Two schedulers, one set of step functions:
 - RealtimeScheduler: wall clock (time.monotonic); each loop is its own asyncio task that
   waits on its own Deadlines: it sleeps to the next absolute deadline (on a timerfd where
   Linux has one: asyncio.sleep wakes up to 1 ms late, see timerfd.py); a deadline already
-  missed by a whole period is skipped and counted as an overrun, never run in a burst.
+  missed by a whole period is skipped and counted as an overrun, never run in a burst (and
+  a wake late again right after a skip runs the loop at once, so that it cannot starve).
   Deadlines is the one real-time deadline mechanism of the tree: the motor bench's SYNC
   loop (rover_hil/bench/procedure.py), which pauses between tests for SDO work and so
   cannot be a step function, waits on one too.
@@ -156,11 +157,13 @@ class Deadlines:
         self.t0, self.k = t0, 0
 
     async def wait(self, max_time_s: float = math.inf) -> Wake:
-        """Sleep to the next deadline not yet missed by a whole period; StopRun once its
-        run time k T is past `max_time_s`."""
+        """Sleep to the next deadline not yet missed by a whole period (a wake late again
+        after skipping returns at once, for the latest deadline passed); StopRun once its run
+        time k T is past `max_time_s`."""
         if self.t0 is None:
             self.t0 = self.clock()
         period, stats = self.period_s, self.stats
+        skipped = False  # this wait has skipped deadlines once already
         while True:
             k = self.k
             deadline = self.t0 + k * period
@@ -178,17 +181,31 @@ class Deadlines:
             woke = self.clock()
             lateness = woke - deadline
             if lateness >= period:
-                # A whole period late: skip to the first deadline still in the future; the
-                # skipped ones are overruns.
-                missed = int(lateness // period) + 1
-                stats.overruns += missed
-                stats.consecutive_overruns += missed
-                stats.peak_consecutive = max(stats.peak_consecutive, stats.consecutive_overruns)
-                self.k += missed
-                continue
+                if not skipped:
+                    # A whole period late: skip to the first deadline still in the future;
+                    # the skipped ones are overruns.
+                    self._overrun(int(lateness // period) + 1)
+                    skipped = True
+                    continue
+                # Late again after a skip: a host whose wakes are always a period late would
+                # otherwise never run the loop (nor the supervisor in it). Run now, for the
+                # latest deadline passed; the ones before it are overruns.
+                missed = int(lateness // period)
+                self._overrun(missed)
+                k += missed
+                deadline += missed * period
+                if k * period > max_time_s:
+                    raise StopRun
             stats.consecutive_overruns = 0
             self.k = k + 1
             return Wake(k, deadline, woke)
+
+    def _overrun(self, missed: int) -> None:
+        stats = self.stats
+        stats.overruns += missed
+        stats.consecutive_overruns += missed
+        stats.peak_consecutive = max(stats.peak_consecutive, stats.consecutive_overruns)
+        self.k += missed
 
     def close(self) -> None:
         if self.timer is not None:
