@@ -52,6 +52,8 @@ class DriveSession:
         start_warnings: list[str] | None = None,
         live: Any | None = None,
     ) -> None:
+        # The arguments kept one attribute each (the `duplicates` report pairs this list by
+        # shape with other constructors that keep theirs, e.g. drivers/can_bus.PeriodicTask).
         self.cfg = cfg
         self.path = path
         self.io = io
@@ -73,7 +75,7 @@ class DriveSession:
             self.bridge.supervisor.signal(name)
 
     async def run(self) -> dict:
-        from drivers.motors import DriveError
+        from drivers.motors import MotorError
         from rover_hil.telemetry.recorder import RunRecorder
 
         cfg = self.cfg
@@ -133,7 +135,7 @@ class DriveSession:
                         result = await self.bridge.run()
                     finally:
                         gc.unfreeze()
-                except DriveError as e:
+                except MotorError as e:
                     error = str(e)
         finally:
             if self.progress is not None and hasattr(self.progress, "done"):
