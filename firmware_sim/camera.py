@@ -216,6 +216,7 @@ class CameraRenderer:
         # draws, in whichever thread: the frames are the same.
         self._noise_pool: ThreadPoolExecutor | None = None
         self._noise_ahead: dict[int, Future] = {}
+        self._noise_closed = False
 
     def _frame_noise(self, seq: int) -> object:
         """The random draws of frame `seq`: the ideal camera's int16 read noise (cv2's RNG is
@@ -239,11 +240,13 @@ class CameraRenderer:
 
     def _noise(self, seq: int) -> object:
         ahead = self._noise_ahead.pop(seq, None)
-        return ahead.result() if ahead is not None else self._frame_noise(seq)
+        if ahead is not None and not ahead.cancelled():
+            return ahead.result()
+        return self._frame_noise(seq)
 
     def prefetch_noise(self, seq: int) -> None:
         """Start drawing frame `seq`'s noise in the background (CameraSim: the next frame)."""
-        if self.errors is None and self.sim.noise_dn <= 0:
+        if self._noise_closed or (self.errors is None and self.sim.noise_dn <= 0):
             return
         for stale in [k for k in self._noise_ahead if k < seq]:
             self._noise_ahead.pop(stale).cancel()
@@ -257,6 +260,7 @@ class CameraRenderer:
     def close(self) -> None:
         """Stop the background threads (tile prefetch, noise ahead)."""
         self.texture.close()
+        self._noise_closed = True  # a render after close draws its own noise
         if self._noise_pool is not None:
             self._noise_pool.shutdown(wait=False, cancel_futures=True)
 
