@@ -113,6 +113,16 @@ class Decoder(Protocol[S]):
 
     def stats(self) -> dict[str, int]: ...
 
+    @property
+    def frame_len(self) -> int:
+        """Bytes in one frame."""
+        ...
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes held back as the possible start of a frame not yet complete (< frame_len)."""
+        ...
+
 
 class _FixedFrameDecoder:
     """Scanner for fixed-length frames that begin with a fixed header."""
@@ -172,6 +182,10 @@ class _FixedFrameDecoder:
             pos += self.length
         del buf[:pos]
         return out
+
+    @property
+    def frame_len(self) -> int:
+        return self.length
 
     @property
     def pending_bytes(self) -> int:

@@ -4,6 +4,13 @@ One reader thread per port does blocking pyserial reads with a short timeout (so
 loop never blocks on serial I/O; pyserial-asyncio 0.6 does, see docs/facts.md), feeds the
 bytes to the pure decoder of drivers/serial_frames.py, stamps samples with time.monotonic()
 on receipt, keeps the latest one and wakes asyncio waiters with call_soon_threadsafe.
+
+A frame at the line's baud rate trickles in over its byte times (26 bytes at 19200 baud:
+13.5 ms), delivered a byte or a burst at a time. Once a read has left the start of a frame
+pending, the reader sleeps for the byte times of the rest of it before reading again, so
+it wakes about once per frame instead of once per burst (docs/PERFORMANCE.md, "Bridge CPU
+and telemetry"); the rest cannot have arrived earlier, so this costs no latency beyond the
+sleep's own wake-up.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ from typing import Any, Generic, TypeVar
 import serial
 
 from drivers.serial_frames import (
+    BITS_PER_BYTE,
     Decoder,
     GyroDecoder,
     GyroSample,
@@ -68,6 +76,7 @@ class SerialSensor(Generic[T]):
         self.name = name
         self._decoder = decoder
         self._read_timeout_s = read_timeout_s
+        self._byte_time_s = BITS_PER_BYTE / baud
         self._own = isinstance(port, str)
         self._port_name = port if isinstance(port, str) else str(getattr(port, "port", port))
         self._baud = baud
@@ -152,12 +161,19 @@ class SerialSensor(Generic[T]):
             with self._lock:
                 samples = self._decoder.feed(data, rx_time)
                 self._bytes += len(data)
+                pending = self._decoder.pending_bytes
                 if samples:
                     self._latest = samples[-1]
                     self._count += len(samples)
-                elif self._bytes < self._bytes_target:
-                    continue
-            self._waiters.wake_all()
+                    wake = True
+                else:
+                    wake = self._bytes >= self._bytes_target
+            if wake:
+                self._waiters.wake_all()
+            if pending:
+                # The rest of this frame is at least its byte times away: sleep through them.
+                # (On the stop event: close() must not wait out a slow line's frame.)
+                self._stop.wait((self._decoder.frame_len - pending) * self._byte_time_s)
 
     def _on_read_error(self, e: BaseException) -> None:
         with self._lock:

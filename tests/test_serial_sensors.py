@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+import serial
 
 from drivers.serial_frames import GYRO_FRAME_LEN, INCLINO_FRAME_LEN, encode_gyro
 from drivers.serial_sensors import (
@@ -269,3 +270,40 @@ def test_paced_bytes_leave_in_bursts_and_keep_up_with_the_line_rate(cfg) -> None
     assert rx - t_end_writes < 0.2  # no backlog: the last frame came one burst after it was due
     with pytest.raises(ValueError, match="quantum"):
         SerialLink("loop", baud=baud, pace=True, quantum_s=-1.0)
+
+
+@pytest.mark.parametrize("mode", ["inprocess", "pty"])
+def test_a_paced_frame_is_read_in_about_one_wake_not_one_per_burst(cfg, mode) -> None:
+    """At 19200 baud a 26-byte line takes 13.5 ms and arrives in ~1 ms bursts (the pacing
+    quantum): the reader sleeps through the rest of a frame it has begun instead of waking
+    for every burst (13 reads a frame before), and still gets every frame intact."""
+    baud = cfg.sensors.inclinometer.baud
+    emu = InclinometerEmulator(cfg, np.random.default_rng(5))
+    n = 20
+
+    async def run() -> tuple[int, dict]:
+        with SerialLink(mode, baud=baud, pace=True, name="incl", quantum_s=0.001) as link:
+            port = serial.serial_for_url(link.path, baud, timeout=0.02) if link.path else None
+            ser = port if port is not None else link.bridge_end
+            reads = 0
+            read = ser.read
+
+            def counted(size: int = 1) -> bytes:
+                nonlocal reads
+                reads += 1
+                return read(size)
+
+            ser.read = counted  # type: ignore[method-assign]
+            sensor = open_inclinometer(ser, baud)
+            try:
+                await _stream(link, [emu.frame(k * PERIOD_S, 0.01, 0.02) for k in range(n)], sensor)
+            finally:
+                sensor.close()
+                if port is not None:
+                    port.close()
+            return reads, sensor.stats
+
+    reads, st = asyncio.run(run())
+    assert (st["frames"], st["crc_errors"], st["framing_errors"], st["resyncs"]) == (n, 0, 0, 0)
+    # (Measured: 3 reads a frame, one of them the idle timeout between frames; 15-23 before.)
+    assert reads <= 6 * n, f"{reads} reads for {n} frames"
