@@ -4,8 +4,11 @@ summary.json), and the live stream when one is asked for (rover_hil.telemetry.li
 The MCAP is written by the Foxglove SDK (foxglove-sdk: `foxglove.open_mcap`, one SDK channel
 per topic, rover_hil.telemetry.encoding for what goes on each). The loops never call the SDK:
 they only call `log*()` and the CAN listener, each of which encodes the message (protobuf by
-the SDK's Rust core, or orjson) and makes a non-blocking put into one bounded queue. One
-writer thread drains it into the SDK and can.log. Consequences, by design:
+the SDK's Rust core, or orjson) and appends it to one bounded queue. One writer thread drains
+it into the SDK and can.log every `DRAIN_INTERVAL_S`. The queue is a plain deque, not a
+queue.Queue: a cycle of the drive makes about fifty items (a dozen messages, the CAN frames),
+and a Queue's lock and wake-up of the writer per item cost more CPU than encoding them
+(docs/PERFORMANCE.md, "Bridge CPU and telemetry"). Consequences, by design:
 
 - A full queue (disk too slow) drops the message and counts it in `dropped`; the caller is
   never blocked.
@@ -41,9 +44,9 @@ import json
 import logging
 import math
 import os
-import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
@@ -75,6 +78,9 @@ CLOCK_END_METADATA = "rover_hil.clock_end"  # written at close: where the run en
 RECORDER_METADATA = "rover_hil.recorder"  # who wrote the file, in which encodings
 CLOCK_RULE = "log_time_ns = start_ns + round(run_time_s * 1e9)"
 CLOCKS = ("wall", "simulated")
+# How often the writer takes what has been queued: files are flushed every flush_interval_s
+# (0.5 s) anyway, so this only bounds how late a message reaches the SDK's open chunk.
+DRAIN_INTERVAL_S = 0.05
 
 encode = encoding.encode_json  # the JSON of our own channels (kept under its old name)
 
@@ -163,7 +169,9 @@ class RunRecorder:
         self.jpeg_quality = jpeg_quality
         self.live = live  # rover_hil.telemetry.live.LiveServer: owned from here on
         self._fsync = fsync
-        self._q: queue.Queue[tuple[Any, ...]] = queue.Queue(maxsize=queue_size)
+        # Appended by any thread, taken by the writer (deque's append and popleft are atomic).
+        self._q: deque[tuple[Any, ...]] = deque()
+        self._queue_size = queue_size
         self._count_lock = threading.Lock()  # only log() paths take it, never close()
         self._dropped = 0
         self._rejected = 0
@@ -474,38 +482,26 @@ class RunRecorder:
     def _put_meta(self, name: str, data: dict[str, str]) -> None:
         if self._thread is None:
             return  # live only: metadata belongs to the file
-        # Blocking (briefly): metadata is rare and must not be dropped like a message.
-        try:
-            self._q.put(("meta", name, data), timeout=1.0)
-        except queue.Full:
-            with self._count_lock:
-                self._dropped += 1
+        # Past the bound if need be: metadata is rare and must not be dropped like a message.
+        self._q.append(("meta", name, data))
 
     def _put(self, item: tuple[Any, ...]) -> None:
         if self.live is not None and not self._closed:
             self.live.offer(item)
         if self._thread is None:
             return
-        if self.error is not None or self._closed:
+        if self.error is not None or self._closed or len(self._q) >= self._queue_size:
             with self._count_lock:
                 self._dropped += 1
             return
-        try:
-            self._q.put_nowait(item)
-        except queue.Full:
-            with self._count_lock:
-                self._dropped += 1
+        self._q.append(item)
 
     def _put_frame(self, msg: can.Message) -> None:
-        if self.error is not None or self._closed:
+        if self.error is not None or self._closed or len(self._q) >= self._queue_size:
             with self._count_lock:
                 self._dropped += 1
             return
-        try:
-            self._q.put_nowait(("can", msg))
-        except queue.Full:
-            with self._count_lock:
-                self._dropped += 1
+        self._q.append(("can", msg))
 
     def _reject(self, why: str) -> None:
         with self._count_lock:
@@ -522,21 +518,22 @@ class RunRecorder:
     # ------------------------------------------------------------------ writer thread
     def _run(self) -> None:
         next_flush = time.monotonic() + self.flush_interval_s
+        q = self._q
         try:
             while True:
-                timeout = max(0.0, next_flush - time.monotonic())
-                try:
-                    item = self._q.get(timeout=min(timeout, 0.05))
-                except queue.Empty:
-                    item = None
-                if item is not None:
-                    self._handle(item)
-                elif self._stop.is_set():
-                    break  # stop requested and the queue is drained
-                if time.monotonic() >= next_flush:
+                stopping = self._stop.is_set()  # before the drain: what came before is written
+                while q:
+                    self._handle(q.popleft())
+                if stopping:
+                    break
+                now = time.monotonic()
+                if now >= next_flush:
                     self._flush()
                     next_flush = time.monotonic() + self.flush_interval_s
+                self._stop.wait(max(0.0, min(DRAIN_INTERVAL_S, next_flush - now)))
             self._finish()
+            with self._count_lock:  # a log() that raced close() past its check: not written
+                self._dropped += len(q)
         except Exception as e:  # disk full, I/O error, or a bug: stop writing, say why
             # The SDK answers every write after a failed one with its own error: name the first.
             err: BaseException = self._guard.error or e
@@ -593,10 +590,10 @@ class RunRecorder:
             except Exception:  # noqa: BLE001, S110 - the error is already recorded
                 pass
         # Let blocked-on-nothing callers see a consistent state: discard what is queued.
-        while True:
+        while self._q:
             try:
-                self._q.get_nowait()
-            except queue.Empty:
+                self._q.popleft()
+            except IndexError:
                 break
             with self._count_lock:
                 self._dropped += 1
