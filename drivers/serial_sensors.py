@@ -10,7 +10,9 @@ A frame at the line's baud rate trickles in over its byte times (26 bytes at 192
 pending, the reader sleeps for the byte times of the rest of it before reading again, so
 it wakes about once per frame instead of once per burst (docs/PERFORMANCE.md, "Bridge CPU
 and telemetry"); the rest cannot have arrived earlier, so this costs no latency beyond the
-sleep's own wake-up.
+sleep's own wake-up. A lockstep far end writes at no baud rate at all and the bridge waits
+for its bytes (wait_bytes): that wait cuts the sleep short, and no sleep starts while it
+lasts.
 """
 
 from __future__ import annotations
@@ -94,6 +96,7 @@ class SerialSensor(Generic[T]):
         self._last_error = ""
         self._waiters = ThreadWaiters(self._lock)
         self._stop = threading.Event()
+        self._nudge = threading.Event()  # ends the reader's frame sleep: close(), wait_bytes()
         self._closed = False
         self._thread: threading.Thread | None = None
 
@@ -121,6 +124,7 @@ class SerialSensor(Generic[T]):
             return
         self._closed = True
         self._stop.set()
+        self._nudge.set()
         ser = self._ser
         if ser is not None and hasattr(ser, "cancel_read"):
             try:
@@ -170,10 +174,11 @@ class SerialSensor(Generic[T]):
                     wake = self._bytes >= self._bytes_target
             if wake:
                 self._waiters.wake_all()
-            if pending:
-                # The rest of this frame is at least its byte times away: sleep through them.
-                # (On the stop event: close() must not wait out a slow line's frame.)
-                self._stop.wait((self._decoder.frame_len - pending) * self._byte_time_s)
+            if pending and self._bytes_target == float("inf"):
+                # The rest of this frame is at least its byte times away: sleep through them,
+                # unless someone waits for bytes that are already written (lockstep).
+                self._nudge.wait((self._decoder.frame_len - pending) * self._byte_time_s)
+                self._nudge.clear()
 
     def _on_read_error(self, e: BaseException) -> None:
         with self._lock:
@@ -227,6 +232,7 @@ class SerialSensor(Generic[T]):
             if self._closed:
                 return False
             self._bytes_target = n_bytes  # the reader wakes us when it gets there
+            self._nudge.set()  # and does not sleep through a frame it has begun
             return KEEP_WAITING
 
         return bool(await self._waiters.wait(check, limit_s))

@@ -307,3 +307,27 @@ def test_a_paced_frame_is_read_in_about_one_wake_not_one_per_burst(cfg, mode) ->
     assert (st["frames"], st["crc_errors"], st["framing_errors"], st["resyncs"]) == (n, 0, 0, 0)
     # (Measured: 3 reads a frame, one of them the idle timeout between frames; 15-23 before.)
     assert reads <= 6 * n, f"{reads} reads for {n} frames"
+
+
+def test_a_lockstep_wait_for_bytes_cuts_the_frame_sleep_short(cfg) -> None:
+    """Lockstep writes at no baud rate and waits for exactly the bytes written (wait_bytes):
+    a reader asleep in a frame it has begun (here 26 s: 10 baud) must not make it wait."""
+    emu = InclinometerEmulator(cfg, np.random.default_rng(6))
+    frame = emu.frame(0.0, 0.01, 0.02)
+
+    async def run() -> tuple[bool, int]:
+        with SerialLink("inprocess", baud=10, name="incl") as link:
+            sensor = open_inclinometer(link.bridge_end, 10)
+            try:
+                link.write(frame[:5])
+                deadline = time.monotonic() + 5.0
+                while sensor.stats["bytes"] == 0 and time.monotonic() < deadline:
+                    await asyncio.sleep(0.01)
+                await asyncio.sleep(0.1)  # the reader is now asleep in the begun frame
+                link.write(frame[5:])
+                ok = await sensor.wait_bytes(len(frame), 5.0)
+                return ok, sensor.count
+            finally:
+                sensor.close()
+
+    assert asyncio.run(run()) == (True, 1)
