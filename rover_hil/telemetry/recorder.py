@@ -304,7 +304,11 @@ class RunRecorder:
         schema is `schema`, else the topic's, else one generated from the first payload. A
         /supervisor/events or /faults message also goes to /log as a foxglove.Log line.
         """
-        if self._hold(functools.partial(self.log, schema=schema), topic, t_s, payload):
+        # (origin_ns first: the clock runs for all but the first messages of a run, and the
+        # held call would cost an object per message.)
+        if self.origin_ns is None and self._hold(
+            functools.partial(self.log, schema=schema), topic, t_s, payload
+        ):
             return
         declared = topics.topic(topic)
         name = declared.name if declared is not None else str(topic)
@@ -346,7 +350,7 @@ class RunRecorder:
         self, topic: str, t_s: float, x: float, y: float, yaw: float, frame_id: str = "slope"
     ) -> None:
         """A planar pose [m, m, rad] as foxglove.PoseInFrame."""
-        if self._hold(self.log_pose, topic, t_s, x, y, yaw, frame_id):
+        if self.origin_ns is None and self._hold(self.log_pose, topic, t_s, x, y, yaw, frame_id):
             return
         name = self._native_topic(topic, "foxglove.PoseInFrame")
         t_ns = self._t_ns(t_s, str(topic)) if name is not None else None
@@ -370,7 +374,9 @@ class RunRecorder:
         child_frame_id: str = "base_link",
     ) -> None:
         """The body frame in the slope frame [m, m, rad] as foxglove.FrameTransform."""
-        if self._hold(self.log_transform, topic, t_s, x, y, yaw, parent_frame_id, child_frame_id):
+        if self.origin_ns is None and self._hold(
+            self.log_transform, topic, t_s, x, y, yaw, parent_frame_id, child_frame_id
+        ):
             return
         name = self._native_topic(topic, "foxglove.FrameTransform")
         t_ns = self._t_ns(t_s, str(topic)) if name is not None else None
@@ -410,7 +416,10 @@ class RunRecorder:
         self._image_calls[topic] = n + 1
         if n % self.camera_every_n:
             return
-        if self._hold(self._log_image_now, topic, t_s, np.array(image), frame_id):
+        # Held (before start_clock), the frame is copied now: the caller may reuse its buffer.
+        if self.origin_ns is None and self._hold(
+            self._log_image_now, topic, t_s, np.array(image), frame_id
+        ):
             return
         self._log_image_now(topic, t_s, image, frame_id)
 

@@ -35,7 +35,9 @@ WHEELS = "; wheels 1 FL, 2 RL, 3 RR, 4 FR"
 
 def floats(a: Any) -> list[float]:
     """An array (or any sequence of numbers) as a payload's list of Python floats."""
-    return [float(x) for x in np.asarray(a, dtype=float).ravel()]
+    # tolist(): the same Python floats as float() of each element, at a quarter of the cost
+    # (about a dozen of these per 50 Hz cycle).
+    return np.asarray(a, dtype=float).ravel().tolist()
 
 
 def doc(text: str, *, wheels: bool = False, default: Any = dataclasses.MISSING) -> Any:
