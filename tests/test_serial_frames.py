@@ -40,6 +40,24 @@ def test_crc_is_ccitt_false_check_value() -> None:
     assert crc16_ccitt(b"") == 0xFFFF  # init, no final XOR
 
 
+def test_crc_equals_the_bitwise_definition() -> None:
+    """crc16_ccitt is binascii's C routine: the same CRC as the definition, bit by bit."""
+
+    def bitwise(data: bytes) -> int:
+        crc = 0xFFFF
+        for byte in data:
+            crc ^= byte << 8
+            for _ in range(8):
+                crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+        return crc
+
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 8, 19, 64):
+        for _ in range(50):
+            data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+            assert crc16_ccitt(data) == crc16_ccitt(bytearray(data)) == bitwise(data)
+
+
 def test_worked_examples_of_protocol_doc() -> None:
     assert encode_gyro(7, 0x01, 1.5) == bytes.fromhex("a55a07013fc000005a50")
     assert encode_inclinometer(1.234, -0.456) == b"X=+01.234,Y=-00.456*0F7B\r\n"
