@@ -176,36 +176,3 @@ def test_stop_ends_the_worker_even_if_a_cancel_is_lost() -> None:
         return vo._task.done()
 
     assert asyncio.run(main()) and cam.swallowed == 2
-
-
-def test_real_time_turns_opencv_threads_off_while_it_runs_without_changing_results() -> None:
-    """Not gated (real time), VO runs with OpenCV's thread pool off (less CPU, same
-    answer): the count is restored at stop(), and the motion is the same to the bit."""
-    import cv2
-
-    from rover_hil.estimation.visual_odometry import estimate_motion
-
-    frames = _sand(3, 0.0007)
-    params = config.load().sensors.vo
-    pooled = [
-        estimate_motion(a[0], b[0], 0.2, params, None, b[1] - a[1])
-        for a, b in zip(frames[:-1], frames[1:], strict=True)
-    ]
-    before = cv2.getNumThreads()
-    cam = InProcessCamera()
-    cam.start()
-
-    async def main() -> tuple[int, list]:
-        vo = VOWorker(cam, 0.2, shape=(240, 320), params=params)
-        vo.start()
-        during = cv2.getNumThreads()
-        for f in frames:
-            cam.push(*f)
-            await vo.caught_up(5.0)
-        await vo.stop()
-        return during, vo.take()
-
-    during, results = asyncio.run(main())
-    cam.close()
-    assert during == 1 and cv2.getNumThreads() == before  # 0 = "sequential": 1 thread
-    assert [r[2] for r in results] == pooled

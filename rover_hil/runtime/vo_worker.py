@@ -10,7 +10,6 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-import cv2
 import numpy as np
 
 from rover_hil.estimation.visual_odometry import VOEstimate, VOParams, estimate_motion
@@ -27,13 +26,7 @@ class VOWorker:
     and the gyro's yaw over it (gyro-agreement gate): the mean of the gyro rates the sensor
     loop fed since the previous frame, times the interval. `gated` (lockstep): a frame waits
     until the sensor loop has fed that cycle's gyro sample and released the frame, so the
-    gyro a frame is judged by does not depend on thread timing.
-
-    Not gated (real time), OpenCV's own thread pool is off from start() to stop()
-    (cv2.setNumThreads(0)): a pair takes about 1 ms of one core against 33 ms between
-    frames, so splitting it across a pool buys no latency that matters, and its hand-offs
-    cost CPU (docs/PERFORMANCE.md, "Bridge CPU and telemetry"); the results are the same,
-    window by window. Lockstep keeps the pool: there VO is on the cycle's critical path."""
+    gyro a frame is judged by does not depend on thread timing."""
 
     def __init__(
         self,
@@ -62,12 +55,8 @@ class VOWorker:
         self._prev = None
         self._task: asyncio.Task | None = None
         self._progress = asyncio.Event()
-        self._cv_threads: int | None = None  # OpenCV's thread count before start(), if changed
 
     def start(self) -> None:
-        if not self.gated:
-            self._cv_threads = cv2.getNumThreads()
-            cv2.setNumThreads(0)
         self._task = asyncio.create_task(self._run())
 
     def feed_gyro(self, yaw_rate_rad_s: float) -> None:
@@ -181,6 +170,3 @@ class VOWorker:
             await asyncio.wait((self._task,), timeout=0.5)
         if self._task is not None:
             await asyncio.gather(self._task, return_exceptions=True)
-        if self._cv_threads is not None:
-            cv2.setNumThreads(self._cv_threads)
-            self._cv_threads = None
