@@ -76,6 +76,9 @@ def measure(out: Path, duration: float) -> dict:
         "rover_s": s["duration_s"],
         "exit": s["exit_reason"],
         "vo_frames": s.get("vo", {}).get("frames"),
+        "sensor_cycles": s["loops"]["sensor"]["cycles"],
+        "sensor_overruns": s["loops"]["sensor"]["overruns"],
+        "sensor_hz": 1e3 / s["loops"]["sensor"]["period_ms"],
         "bridge_cpu_s": bridge,
         "sim_cpu_s": sim,
     }
@@ -95,9 +98,14 @@ def main() -> int:
     total = sum(r["bridge_cpu_s"].values())
     share = total / wall
     fps = (r["vo_frames"] or 0) / wall
+    # A loaded host makes the loop skip cycles (and so the simulator's camera frames): the
+    # bridge then does less work, and its share looks smaller. Say how much of it was done.
+    done = r["sensor_cycles"] / (wall * r["sensor_hz"])
     print(
         f"bridge CPU budget, rover-hil drive --realtime ({r['rover_s']:.1f} s, exit {r['exit']}, "
-        f"VO {fps:.1f} frames/s); run in {tmp}"
+        f"VO {fps:.1f} frames/s, sensor cycles {r['sensor_cycles']} = {done:.0%} of "
+        f"{r['sensor_hz']:g} Hz, "
+        f"{r['sensor_overruns']} overruns); run in {tmp}"
     )
     for comp, sec in sorted(r["bridge_cpu_s"].items(), key=lambda kv: -kv[1]):
         print(f"  {comp:62s} {sec / wall:6.2%} of a core  ({sec:6.2f} s)")
