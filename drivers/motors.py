@@ -40,6 +40,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from drivers import cia402
 from drivers.can_bus import PeriodicFrames, gate_canopen
+from drivers.eds import load_od
 from drivers.thread_waiters import KEEP_WAITING, ThreadWaiters
 from rover_hil.config import Config
 from rover_hil.sections import WHEEL_NAMES
@@ -238,7 +239,7 @@ class MotorController:
         for kind, ids in (("drive", d.drive_node_ids), ("steer", d.steer_node_ids)):
             mode = d.drive_mode if kind == "drive" else d.steer_mode
             for wheel, nid in enumerate(ids):
-                remote = canopen.RemoteNode(nid, canopen.import_od(eds, nid))
+                remote = canopen.RemoteNode(nid, load_od(eds, nid))
                 remote.sdo.RESPONSE_TIMEOUT = d.sdo_timeout_s
                 self.network.add_node(remote)
                 self.nodes[nid] = _Node(nid, kind, wheel, remote, mode, eds)

@@ -38,6 +38,7 @@ from canopen.sdo import SdoAbortedError
 
 from drivers import cia402
 from drivers.can_bus import PeriodicFrames, PeriodicTask, gate_canopen
+from drivers.eds import load_od
 from firmware_sim import cia402 as state_machine
 from firmware_sim.motor_model import MotorModel
 from rover_hil.config import Config
@@ -216,7 +217,7 @@ class _Drive:
         self.id = node_id
         self.kind = kind  # "drive" | "steer"
         self.wheel = wheel
-        self.node = canopen.LocalNode(node_id, eds)
+        self.node = canopen.LocalNode(node_id, load_od(eds, node_id))
         self.od = self.node.object_dictionary
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
@@ -538,7 +539,7 @@ class DriveArray:
         d = cfg.drives
         self.gear = {"drive": d.drive_gear_ratio, "steer": d.steer_gear_ratio}
         self.modes = (cia402.MODE_PV, cia402.MODE_CSV, cia402.MODE_CSP)
-        rated = float(canopen.import_od(str(eds_path))[cia402.RATED_TORQUE].default)
+        rated = float(load_od(eds_path)[cia402.RATED_TORQUE].default)
         self.units = {k: cia402.units_for(d, k, rated) for k in ("drive", "steer")}
         self.drives: list[_Drive] = []
         self.by_id: dict[int, _Drive] = {}
