@@ -10,6 +10,7 @@ Pure: no file reading (rover_hil/yaml_files.py), no knowledge of any section.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -50,8 +51,7 @@ def build(cls: type, data: Any, file: str, path: str = "") -> Any:
     prefix = f"{file}: {path}: " if path else f"{file}: "
     if not isinstance(data, dict):
         raise ConfigError(f"{prefix}must be a mapping (got {describe(data)})")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    hints, fields = _fields_of(cls)
     for key in data:
         if key not in fields:
             where = f"{path}.{key}" if path else str(key)
@@ -65,6 +65,15 @@ def build(cls: type, data: Any, file: str, path: str = "") -> Any:
             raise ConfigError(f"{file}: {where}: missing key")
         kwargs[name] = _value(hints[name], data[name], file, where, f.metadata.get("rule", {}))
     return cls(**kwargs)
+
+
+@functools.cache
+def _fields_of(cls: type) -> tuple[dict[str, Any], dict[str, dataclasses.Field]]:
+    """A section's resolved field types and its init fields. Cached: resolving the string
+    annotations (`from __future__ import annotations`) compiles each one, about a third of
+    a config load, and a section class never changes while the program runs."""
+    hints = typing.get_type_hints(cls)
+    return hints, {f.name: f for f in dataclasses.fields(cls) if f.init}
 
 
 def _value(tp: Any, value: Any, file: str, where: str, rule: dict[str, Any]) -> Any:

@@ -35,6 +35,54 @@ class _NoAliasLoader(yaml.SafeLoader):
         return super().compose_node(parent, index)
 
 
+class _NeedsFullCheck(Exception):
+    """The fast loader saw an alias or a repeated key: _NoAliasLoader says which, where."""
+
+
+# libyaml's parser, when PyYAML has it: the same values ~10x faster (a drive reads 8 files,
+# ~25 ms in pure Python). It composes aliases as shared nodes and does not look for repeated
+# keys, so the composed tree is checked for both first; any document it finds them in, or
+# cannot parse, is read again by _NoAliasLoader, whose errors (and their lines) are the ones
+# a user has always seen. Constructing the values is the same Python code in both.
+_CLoader = getattr(yaml, "CSafeLoader", None)
+if _CLoader is not None:
+
+    class _FastLoader(_CLoader):  # type: ignore[misc, valid-type]
+        def construct_document(self, node: Any) -> Any:
+            _check_tree(node, set())
+            return super().construct_document(node)
+
+else:  # pragma: no cover - PyYAML built without libyaml
+    _FastLoader = None
+
+
+def _check_tree(node: Any, seen: set[int]) -> None:
+    if id(node) in seen:  # a node reached twice: an alias
+        raise _NeedsFullCheck
+    seen.add(id(node))
+    if isinstance(node, yaml.MappingNode):
+        keys: set[Any] = set()
+        for key_node, value_node in node.value:
+            if isinstance(key_node, yaml.ScalarNode):
+                if key_node.value in keys:
+                    raise _NeedsFullCheck
+                keys.add(key_node.value)
+            _check_tree(key_node, seen)
+            _check_tree(value_node, seen)
+    elif isinstance(node, yaml.SequenceNode):
+        for item in node.value:
+            _check_tree(item, seen)
+
+
+def _load(text: str) -> Any:
+    if _FastLoader is not None:
+        try:
+            return yaml.load(text, Loader=_FastLoader)  # noqa: S506 - a CSafeLoader subclass
+        except (yaml.YAMLError, _NeedsFullCheck):
+            pass  # read again below: the pure-Python loader's verdict and message
+    return yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader subclass
+
+
 def _refuse_duplicates(node: Any, path: str) -> None:
     if isinstance(node, yaml.MappingNode):
         seen: dict[Any, int] = {}
@@ -78,7 +126,7 @@ def read_yaml(path: Path) -> Any:
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError(f"{shown}: cannot read ({e})") from None
     try:
-        return yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader subclass
+        return _load(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         problem = getattr(e, "problem", None) or str(e).splitlines()[0]
@@ -89,4 +137,4 @@ def read_yaml(path: Path) -> Any:
 def parse_value(text: str) -> Any:
     """One YAML scalar or flow value (a --set VALUE) with the same loader; yaml.YAMLError
     on bad YAML."""
-    return yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader subclass
+    return _load(text)

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from rover_hil import config
 from rover_hil.validate import ConfigError
@@ -265,3 +266,15 @@ def test_simulator_profiles_choose_the_sand_and_need_their_section(cdir: Path) -
     with pytest.raises(ConfigError, match=r"sim.yaml: field: missing key \(profile is field\)$"):
         config.load(cdir)
     assert config.load(cdir, overrides=["sim.profile=ideal"]).sim.field is None
+
+
+def test_the_fast_yaml_path_reads_every_config_file_as_the_checking_loader_does() -> None:
+    """read_yaml parses with libyaml when PyYAML has it; the values are the pure-Python
+    loader's for every file of config/ (its errors are checked above: aliases, duplicates)."""
+    from rover_hil import yaml_files
+
+    files = sorted((Path(__file__).resolve().parent.parent / "config").rglob("*.yaml"))
+    assert len(files) > 8
+    for f in files:
+        text = f.read_text()
+        assert yaml_files._load(text) == yaml.load(text, Loader=yaml_files._NoAliasLoader), f
