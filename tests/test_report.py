@@ -106,18 +106,18 @@ def test_compare_tabulates_runs_side_by_side(runs, tmp_path: Path, capsys) -> No
 
 
 def _figures(monkeypatch, runs: list[Path], tmp_path: Path) -> dict[str, object]:
-    """Every figure make_plots saves, by file name (savefig intercepted)."""
+    """Every figure make_plots saves, by file name (savefig intercepted, nothing rendered:
+    the figures' content is what these tests judge, and drawing the PNGs was 60 % of the
+    time; test_report_writes_every_plot_and_the_table writes the files for real)."""
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
     figs: dict[str, object] = {}
-    real = Figure.savefig
 
     def keep(self, fname, *a, **kw):
         figs[Path(fname).name] = self
-        return real(self, fname, *a, **kw)
 
     monkeypatch.setattr(Figure, "savefig", keep)
     data = [read_run(r) for r in runs]
