@@ -317,7 +317,7 @@ def test_real_time_overruns_are_warned_about(tmp_path: Path, monkeypatch, capsys
 
 
 # --------------------------------------------------------------------------- no tracebacks
-def _one_line(args: list[str], code: int, message: str, **kw) -> None:
+def _one_line_process(args: list[str], code: int, message: str, **kw) -> None:
     r = subprocess.run([CLI, *args], capture_output=True, text=True, timeout=300, env=ENV, **kw)
     assert r.returncode == code, r.stderr
     lines = r.stderr.strip().splitlines()
@@ -325,12 +325,30 @@ def _one_line(args: list[str], code: int, message: str, **kw) -> None:
     assert message in lines[0], lines[0]
 
 
-def test_out_that_cannot_be_a_run_directory_is_one_line(tmp_path: Path) -> None:
+@pytest.fixture
+def one_line(monkeypatch, capsys):
+    """The command's main() in this process (a traceback fails the test): exit code and one
+    line on stderr. The command as its own process: _one_line_process, once per kind."""
+
+    def check(args: list[str], code: int, message: str, cwd: Path | None = None) -> None:
+        if cwd is not None:
+            monkeypatch.chdir(cwd)
+        assert main(args) == code
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in lines[0], lines
+        assert message in lines[0], lines[0]
+
+    return check
+
+
+def test_out_that_cannot_be_a_run_directory_is_one_line(tmp_path: Path, one_line) -> None:
     (tmp_path / "afile").write_text("x")
-    _one_line(["drive", "--out", str(tmp_path / "afile")], 2, "exists and is not a directory")
-    _one_line(["drive", "--out", "/proc/rover-hil/run"], 2, "--out /proc/rover-hil/run: cannot")
-    _one_line(["diagram", "--slope", "10", "--plot", str(tmp_path / "x.txt")], 2,
-              "cannot write a .txt file")  # fmt: skip
+    _one_line_process(
+        ["drive", "--out", str(tmp_path / "afile")], 2, "exists and is not a directory"
+    )
+    one_line(["drive", "--out", "/proc/rover-hil/run"], 2, "--out /proc/rover-hil/run: cannot")
+    one_line(["diagram", "--slope", "10", "--plot", str(tmp_path / "x.txt")], 2,
+             "cannot write a .txt file")  # fmt: skip
 
 
 def test_a_closed_pipe_is_one_line(tmp_path: Path) -> None:
@@ -401,9 +419,11 @@ def test_an_early_ctrl_c_is_never_lost(delay_s: float, tmp_path: Path) -> None:
          "--sample-sigma-n: only with --samples"),
     ],
 )  # fmt: skip
-def test_nonsense_is_one_line_and_exit_2(args: list[str], message: str, tmp_path: Path) -> None:
+def test_nonsense_is_one_line_and_exit_2(
+    args: list[str], message: str, tmp_path: Path, one_line
+) -> None:
     (tmp_path / "w.csv").write_text("x_m,y_m\n0,0\n0.3,0\n")
-    _one_line(args, 2, message, cwd=tmp_path)
+    one_line(args, 2, message, cwd=tmp_path)
 
 
 def test_a_fault_after_the_end_is_warned_about(tmp_path: Path, capsys) -> None:
