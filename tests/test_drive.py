@@ -60,14 +60,20 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict:
     return get  # type: ignore[return-value]
 
 
+# The closed loop and the paper's baseline on 10 deg, on the shortest path that tells them
+# apart (0.2 m, 22 and 18 s of rover time; the paper's 1 m took 113 s): without control the
+# rover slides 54 mm downhill, with feedback it ends 0.7 mm from the path (measured).
+SHORT_10DEG = ("--slope", "10", "--length", "0.2")
+
+
 def test_feedback_on_10_deg_ends_on_the_path(runs) -> None:
-    s = runs("feedback", "--mode", "feedback", "--slope", "10")
+    s = runs("feedback-short", "--mode", "feedback", *SHORT_10DEG)
     assert s["_exit_code"] == 0 and s["exit_reason"] == "path_end"
     assert SUMMARY_KEYS <= set(s)
     assert s["ground_truth"] is True and s["slope_deg"] == 10.0
-    assert abs(s["final_pose"]["y"]) < 0.03
-    assert abs(s["distance_error_m"]["final"]) < 0.03
-    assert s["final_pose"]["x"] == pytest.approx(1.0, abs=0.01)
+    assert abs(s["final_pose"]["y"]) < 0.005
+    assert abs(s["distance_error_m"]["final"]) < 0.005
+    assert s["final_pose"]["x"] == pytest.approx(0.2, abs=0.01)
     for loop in ("sensor", "control"):
         timing = s["loops"][loop]
         assert set(timing) >= {"period_ms", "lateness_ms", "exec_ms", "overruns"}
@@ -79,7 +85,7 @@ def test_feedback_on_10_deg_ends_on_the_path(runs) -> None:
 def test_same_seed_same_result_on_the_simulated_clock(runs) -> None:
     """Two runs with the same seed (camera and VO in the loop) agree to the last bit: the
     estimate in every sensor cycle, the truth and every command."""
-    a, b = (runs(f"repeat-{i}", "--duration", "8", "--seed", "3") for i in (1, 2))
+    a, b = (runs(f"repeat-{i}", "--duration", "4", "--seed", "3") for i in (1, 2))
     for key in ("distance_error_m", "orientation_error_deg", "estimated", "final_pose"):
         assert a[key] == b[key], key
     ra, rb = read_run(a["_dir"]), read_run(b["_dir"])
@@ -92,8 +98,8 @@ def test_same_seed_same_result_on_the_simulated_clock(runs) -> None:
         assert len(ma) == len(mb) > 0, topic
         assert [content(m) for m in ma] == [content(m) for m in mb], topic
         assert np.array_equal(ra.topic(topic).t_s, rb.topic(topic).t_s), topic
-    assert a["exit_reason"] == "duration" and a["duration_s"] == pytest.approx(8.0)
-    c = runs("repeat-other-seed", "--duration", "8", "--seed", "4")
+    assert a["exit_reason"] == "duration" and a["duration_s"] == pytest.approx(4.0)
+    c = runs("repeat-other-seed", "--duration", "4", "--seed", "4")
     assert c["estimated"] != a["estimated"]  # the seed does reach the sensors
 
 
@@ -110,8 +116,8 @@ def test_field_profile_same_seed_same_result_and_scored_by_motion_capture(tmp_pa
     summary carries the exact and the motion-capture figures, and the table names both."""
     from rover_hil.commands.drive import format_table
 
-    a, b = (_field(tmp_path / f"f{i}", "--duration", "6", "--seed", "3") for i in (1, 2))
-    c = _field(tmp_path / "other", "--duration", "6", "--seed", "4")
+    a, b = (_field(tmp_path / f"f{i}", "--duration", "3", "--seed", "3") for i in (1, 2))
+    c = _field(tmp_path / "other", "--duration", "3", "--seed", "4")
     assert a["sim_profile"] == "field" and a["sim_soil"] == "toyoura-dense"
     for key in ("distance_error_m", "orientation_error_deg", "estimated", "motion_capture"):
         assert a[key] == b[key], key
@@ -127,7 +133,7 @@ def test_field_profile_same_seed_same_result_and_scored_by_motion_capture(tmp_pa
     assert c["motion_capture"] != a["motion_capture"] and c["estimated"] != a["estimated"]
     mc = a["motion_capture"]
     assert mc["accuracy_m"] == 0.01 and mc["rate_hz"] == 30.0
-    assert mc["samples"] == pytest.approx(6 * 30, abs=2)  # one error per new sample
+    assert mc["samples"] == pytest.approx(3 * 30, abs=2)  # one error per new sample
     # Scored from the noisy samples: not the exact figures.
     assert mc["orientation_error_deg"]["rms"] != a["orientation_error_deg"]["rms"]
     text = format_table(a)
@@ -136,11 +142,14 @@ def test_field_profile_same_seed_same_result_and_scored_by_motion_capture(tmp_pa
 
 
 def test_no_control_slides_downhill(runs) -> None:
-    s = runs("none", "--mode", "none", "--slope", "10")
+    s = runs("none-short", "--mode", "none", *SHORT_10DEG)
     assert s["exit_reason"] == "path_end"
-    # The paper's baseline: steering 0, every wheel 0.3 rad/s; the rover slides down.
-    assert s["final_pose"]["y"] <= -0.1
-    assert s["distance_error_m"]["rms"] > 0.05
+    # The paper's baseline: steering 0, every wheel 0.3 rad/s; the rover slides down (54 mm
+    # in 0.2 m measured, 31 mm rms), ten times farther than feedback ends from the path.
+    assert s["final_pose"]["y"] <= -0.04
+    assert s["distance_error_m"]["rms"] > 0.02
+    fb = runs("feedback-short", "--mode", "feedback", *SHORT_10DEG)
+    assert abs(fb["final_pose"]["y"]) < 0.1 * abs(s["final_pose"]["y"])
 
 
 @pytest.mark.full  # a ranking of three full runs: make test-full
@@ -207,38 +216,30 @@ def test_merged_beats_both_with_a_soil_mismatch(runs) -> None:
 
 
 def test_arc_and_waypoint_paths_are_followed(runs, tmp_path: Path) -> None:
-    arc = runs("arc", "--path", "arc", "--radius", "1.5", "--length", "0.4", "--slope", "5")
+    # The same turn (0.27 rad) on half the path of the first version (0.4 m of r 1.5 m):
+    # 17 s of rover time per run instead of 35.
+    arc_args = ("--path", "arc", "--radius", "0.75", "--length", "0.2", "--slope", "5")
+    arc = runs("arc", *arc_args)
     assert arc["exit_reason"] == "path_end" and arc["path"] == "arc"
-    # Both pairs turn with the path (vd kappa, docs/control.md): measured 0.5 mm rms and
-    # 0.6 mm at the end; without that term eq 15 lagged 20 mm outward by the end.
+    # Both pairs turn with the path (vd kappa, docs/control.md): measured 0.7 mm rms and
+    # 0.8 mm at the end (0.5 / 0.6 mm on r 1.5 m over 0.4 m, where without that term eq 15
+    # lagged 20 mm outward by the end).
     assert arc["distance_error_m"]["rms"] < 0.003
     assert abs(arc["distance_error_m"]["final"]) < 0.005
-    assert math.radians(arc["final_pose"]["yaw_deg"]) == pytest.approx(0.4 / 1.5, abs=0.01)
-    arc_m = runs(
-        "arc-merged",
-        "--mode",
-        "merged",
-        "--path",
-        "arc",
-        "--radius",
-        "1.5",
-        "--length",
-        "0.4",
-        "--slope",
-        "5",
-    )
+    assert math.radians(arc["final_pose"]["yaw_deg"]) == pytest.approx(0.2 / 0.75, abs=0.01)
+    arc_m = runs("arc-merged", "--mode", "merged", *arc_args)
     assert arc_m["exit_reason"] == "path_end"
     assert abs(arc_m["distance_error_m"]["final"]) < 0.005
-    # The arc turns left from heading 0: it ends at yaw 0.4 / 1.5 rad.
-    assert math.radians(arc_m["final_pose"]["yaw_deg"]) == pytest.approx(0.4 / 1.5, abs=0.03)
+    # The arc turns left from heading 0: it ends at yaw 0.2 / 0.75 rad.
+    assert math.radians(arc_m["final_pose"]["yaw_deg"]) == pytest.approx(0.2 / 0.75, abs=0.03)
     assert arc_m["distance_error_m"]["rms"] < arc["distance_error_m"]["rms"]
     wp = tmp_path / "wp.csv"
-    wp.write_text("x_m,y_m\n0,0\n0.2,0\n0.4,0.03\n")
+    wp.write_text("x_m,y_m\n0,0\n0.1,0\n0.2,0.015\n")  # measured 4.8 mm rms, 10 mm final
     s = runs("waypoints", "--path", "waypoints", "--waypoints", str(wp), "--slope", "5")
     assert s["exit_reason"] == "path_end" and s["path"] == "waypoints"
     assert s["distance_error_m"]["rms"] < 0.01
     assert abs(s["distance_error_m"]["final"]) < 0.02
-    assert s["final_pose"]["x"] == pytest.approx(0.4, abs=0.01)
+    assert s["final_pose"]["x"] == pytest.approx(0.2, abs=0.01)
 
 
 def test_the_collector_is_frozen_during_the_loops_only(monkeypatch, tmp_path: Path) -> None:
@@ -328,14 +329,17 @@ def test_table_shows_sub_millimetre_errors() -> None:
 
 
 def test_run_directory_holds_every_file(runs) -> None:
-    s = runs("feedback", "--mode", "feedback", "--slope", "10")
+    s = runs("feedback-short", "--mode", "feedback", *SHORT_10DEG)
     d: Path = s["_dir"]
     for name in ("summary.json", "config.yaml", "telemetry.mcap", "can.log"):
         assert (d / name).stat().st_size > 0, name
     data = read_run(d, topics=["/rover/pose", "/rover/ground_truth", "/wheels/targets"])
     assert data.complete
-    assert len(data.topics["/rover/ground_truth"].messages) > 1000
-    assert len(data.topics["/wheels/targets"].messages) > 100
+    # Every cycle of the run: the truth at the sensor rate (50 Hz), the targets at 5 Hz.
+    assert len(data.topics["/rover/ground_truth"].messages) == pytest.approx(
+        50 * s["duration_s"], abs=2
+    )
+    assert len(data.topics["/wheels/targets"].messages) == pytest.approx(5 * s["duration_s"], abs=2)
 
 
 @pytest.mark.parametrize(
@@ -362,18 +366,37 @@ def test_run_directory_holds_every_file(runs) -> None:
         ),
     ],
 )
-def test_bad_input_is_one_line_and_exit_2(args: list[str], message: str, tmp_path: Path) -> None:
-    r = subprocess.run(
-        [sys.executable, "-m", "rover_hil.cli", "drive", "--out", str(tmp_path / "x"), *args],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=120,
-    )
-    assert r.returncode == 2, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in r.stderr
+def test_bad_input_is_one_line_and_exit_2(
+    args: list[str], message: str, tmp_path: Path, monkeypatch, capsys
+) -> None:
+    """In this process (cli.main, what the command runs): a traceback would fail the test;
+    the command as its own process is checked below, once."""
+    monkeypatch.chdir(ROOT)  # the messages name config/... relative to the working directory
+    assert main(["drive", "--out", str(tmp_path / "x"), *args]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in lines[0]
     assert message in lines[0]
+    assert not (tmp_path / "x").exists()  # refused before anything was written
+
+
+def test_bad_input_to_the_command_process_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    """The same through `python -m rover_hil.cli`: its exit status, and nothing else on
+    stderr (no import-time warning or traceback of the process itself)."""
+    for args, message in (
+        (["--slope", "80"], "--slope 80.0: must be within -45..45 deg"),
+        (["--bus", "moon"], "config/bus/moon.yaml: file not found"),
+    ):
+        r = subprocess.run(
+            [sys.executable, "-m", "rover_hil.cli", "drive", "--out", str(tmp_path / "x"), *args],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=120,
+        )
+        assert r.returncode == 2, r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in r.stderr
+        assert message in lines[0]
 
 
 def _poses_written(out: Path) -> int:
