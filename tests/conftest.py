@@ -24,10 +24,30 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "full: slow check, run by make test-full")
 
 
-# The longest files first, in this order: with `make test`'s two processes (pytest-xdist,
-# --dist loadfile --no-loadscope-reorder) the first two go to different processes at once,
-# so the VM job (minutes of emulation) overlaps the rest instead of ending the run.
-LONG_FIRST = ("test_vcan_two_process.py", "test_drive.py", "test_ideal_reference.py")
+# The longest files first, longest first (pytest --durations, 2026-12-15): with `make test`'s
+# two processes (pytest-xdist, --dist loadfile --no-loadscope-reorder) the first two go to
+# different processes at once, so the VM job (minutes of emulation) overlaps the rest instead of ending
+# the run; each process takes the next file when it is almost done with its last, so what is
+# left at the end are short files that even out the two.
+# Files not named here follow in collection order.
+LONG_FIRST = (
+    "test_vcan_two_process.py",
+    "test_drive.py",
+    "test_sweep.py",
+    "test_run_outputs.py",
+    "test_report.py",
+    # The other VM boot: late enough to follow the VM job, not to overlap it (two guests of
+    # 2 vCPUs on 2 cores), early enough not to end the run.
+    "test_vcan_vm.py",
+    "test_fault_matrix.py",
+    "test_live.py",
+    "test_bridge_backends.py",
+    "test_canopen_conformance.py",
+    "test_ideal_reference.py",
+    "test_field.py",
+    "test_motors_driver.py",
+    "test_bench.py",
+)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
