@@ -168,12 +168,12 @@ def _abs_figures(s: dict) -> tuple[float, float, float, float]:
 
 
 def test_with_a_soil_mismatch_feedforward_drifts_uphill_and_feedback_corrects(runs) -> None:
-    """The behaviour under the paper's model error, on the shortest run that shows it (0.3 m):
+    """The behaviour under the paper's model error, on the shortest run that shows it (0.2 m):
     the controller believes 'toyoura', the sand is 'toyoura-dense'. Feed-forward alone follows
-    the wrong model uphill (measured y +30 mm here; with the right soil -0.2 mm); feedback and
-    merged, which see the error, stay on the path. Their ranking is a statistic over seeds:
+    the wrong model uphill (measured y +26 mm here, +30 mm over 0.3 m; with the right soil
+    -0.2 mm); feedback and merged, which see the error, stay on the path (0.2 and 0.02 mm). Their ranking is a statistic over seeds:
     test_merged_beats_both_with_a_soil_mismatch (make test-full)."""
-    mm = ("--slope", "10", "--sim-soil", "toyoura-dense", "--length", "0.3")
+    mm = ("--slope", "10", "--sim-soil", "toyoura-dense", "--length", "0.2")
     ff = runs("mm-short-feedforward", "--mode", "feedforward", *mm)
     assert ff["exit_reason"] == "path_end" and ff["sim_soil"] == "toyoura-dense"
     assert ff["final_pose"]["y"] > 0.015, ff["final_pose"]
