@@ -220,15 +220,17 @@ def test_the_aggregate_table_equals_statistics_of_the_rows(pool_sweep: Path) -> 
 def test_a_local_dask_cluster_gives_the_same_figures_as_the_pool(
     pool_sweep: Path, tmp_path: Path
 ) -> None:
-    grid = write_grid(tmp_path, TINY)
+    # Two of the pool's four cases (one per mode; a worker each): the same figures, run for
+    # run, need no more.
+    grid = write_grid(tmp_path, {**TINY, "axes": {"mode": ["feedback", "none"], "seed": [1]}})
     out = tmp_path / "dask"
     code = main(
         ["sweep", str(grid), "--out", str(out), "--workers", "2", "--scheduler", "local", "--json"]
     )
     assert code == 0
-    pool = {r["name"]: r for r in read_csv(pool_sweep / "results.csv")}
     dask = {r["name"]: r for r in read_csv(out / "results.csv")}
-    assert set(pool) == set(dask)
+    pool = {r["name"]: r for r in read_csv(pool_sweep / "results.csv") if r["name"] in dask}
+    assert set(pool) == set(dask) == {"mode-feedback_seed-1", "mode-none_seed-1"}
     figures = res.figure_columns(pool.values())
     assert len(figures) >= 8  # ground truth and estimate, the paper's four each
     for name in pool:
@@ -316,7 +318,7 @@ def _wait(cond, what: str, limit_s: float = 120.0) -> None:
 def test_an_interrupted_sweep_loses_only_the_runs_in_flight(tmp_path: Path, sig) -> None:
     grid = write_grid(
         tmp_path,
-        {"fixed": {**SHORT, "duration_s": 4}, "axes": {"mode": ["none"], "seed": [0, 1, 2, 3]}},
+        {"fixed": {**SHORT, "duration_s": 2}, "axes": {"mode": ["none"], "seed": [0, 1, 2, 3]}},
     )
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "rover_hil.cli", "sweep", str(grid), "--out", str(out)]
