@@ -149,7 +149,9 @@ def test_dig_in_is_the_hegedus_wall_of_the_static_rut() -> None:
 # ----------------------------------------------------------------------------- terrain
 def test_terrain_height_has_the_configured_rms_and_the_plane_fits() -> None:
     t = field.Terrain(F.terrain, field.stream(3, field.TAG_TERRAIN))
-    x, y = np.meshgrid(np.linspace(0, 20, 300), np.linspace(0, 20, 300))
+    # 150 x 150 points over 20 m: 0.13 m apart, still ~6400 undulation lengths (0.25 m) of
+    # sand (std within 0.3 % of 300 x 300's, at an eighth of the CPU).
+    x, y = np.meshgrid(np.linspace(0, 20, 150), np.linspace(0, 20, 150))
     h = t.height(x.ravel(), y.ravel())
     want = math.hypot(F.terrain.undulation_rms_m, F.terrain.roughness_rms_m)
     assert h.std() == pytest.approx(want, rel=0.2)
