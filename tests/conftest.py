@@ -36,9 +36,6 @@ LONG_FIRST = (
     "test_sweep.py",
     "test_run_outputs.py",
     "test_report.py",
-    # The other VM boot: late enough to follow the VM job, not to overlap it (two guests of
-    # 2 vCPUs on 2 cores), early enough not to end the run.
-    "test_vcan_vm.py",
     "test_fault_matrix.py",
     "test_live.py",
     "test_bridge_backends.py",

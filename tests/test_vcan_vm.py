@@ -1,9 +1,10 @@
 """Real SocketCAN: two processes on vcan0 through python-can's socketcan interface.
 
 The development and CI kernels have no CAN, so tools/vcan-vm boots a stock Debian kernel
-under qemu and runs the job there. The VM test is SKIPPED, with the one-line reason from
-`tools/vcan-vm --check`, when the VM cannot boot here (pytest -ra lists it); the tests of the
-harness's own behaviour (reasons, argument quoting) always run.
+under qemu and runs the job there. These are the tests of the harness's own behaviour that
+need no VM (reasons, argument quoting); they always run. The harness's test in a booted VM
+(two processes exchanging frames on vcan0) is in tests/test_vcan_two_process.py, after the VM
+job in the same process, so that the two boots never overlap.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import json
 import os
 import subprocess
 import sys
-import uuid
 from pathlib import Path
 from types import ModuleType
 
@@ -22,7 +22,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 VM = ROOT / "tools" / "vcan-vm"
-FRAMES = 1000
 
 
 def _tool(*args: str, env: dict[str, str] | None = None, timeout: float = 60):
@@ -88,58 +87,6 @@ def test_job_script_passes_argv_env_and_cwd_verbatim(tmp_path: Path) -> None:
     assert odd == env["ODD"]
     assert not (cwd / "pwned").exists()
     assert "TMPDIR=/tmp" in (jobdir / "job.sh").read_text()  # the host's TMPDIR is not passed
-
-
-JOB = """#!/bin/sh
-# Runs inside the VM with the test's cwd (the project root) and environment.
-if [ -e "$STALE" ]; then echo "the host's /tmp is visible in the guest" >&2; exit 90; fi
-"$PY" -c 'import json, os, sys; print(json.dumps([sys.argv[1:], os.getcwd()]))' "$@" > "$OUT/args.json"
-echo to-stderr >&2
-"$PY" tools/vcan_probe.py pair --count "$FRAMES" > "$OUT/probe.json" || exit 91
-if [ -e /tmp/pwned ]; then exit 92; fi
-echo probe-done
-exit 7
-"""
-
-
-@pytest.mark.vcan
-def test_two_processes_exchange_frames_over_socketcan_in_the_vm(tmp_path: Path) -> None:
-    check = _tool("--check")
-    if check.returncode != 0:
-        pytest.skip((check.stdout + check.stderr).strip() or "vcan-vm --check failed silently")
-    out = tmp_path / "out"
-    out.mkdir()
-    stale = Path("/tmp", f"vcan-vm-stale-{uuid.uuid4().hex}")
-    stale.write_text("host only\n")
-    script = tmp_path / "job.sh"
-    script.write_text(JOB)
-    argv = ["a b", "$(touch /tmp/pwned)", "it's", "*", ""]
-    env = dict(os.environ, STALE=str(stale), OUT=str(out), PY=sys.executable, FRAMES=str(FRAMES))
-    try:
-        r = subprocess.run(
-            [sys.executable, str(VM), "--timeout", "200", "--rw", str(out), "--script", str(script)]
-            + ["--", *argv],
-            capture_output=True,
-            text=True,
-            env=env,
-            cwd=ROOT,
-            timeout=260,
-        )
-    finally:
-        stale.unlink()
-    assert r.returncode == 7, f"exit {r.returncode}\nstdout: {r.stdout}\nstderr: {r.stderr}"
-    assert "probe-done" in r.stdout and "to-stderr" not in r.stdout
-    assert "to-stderr" in r.stderr
-    assert json.loads((out / "args.json").read_text()) == [argv, str(ROOT)]
-    probe = json.loads((out / "probe.json").read_text().strip().splitlines()[-1])
-    assert probe["interface"] == "socketcan" and probe["channel"] == "vcan0"
-    assert probe["kernel"] != os.uname().release  # it ran on the VM's kernel, not ours
-    assert probe["sender_pid"] != probe["pid"]  # sender and receiver were two processes
-    assert probe["sender"]["sent"] == FRAMES and probe["sender"]["acked"] == FRAMES
-    assert probe["received"] == FRAMES
-    assert probe["duplicates"] == 0
-    assert probe["in_order"] is True
-    assert probe["frames_per_s"] > 0
 
 
 def _prereqs(mod: ModuleType):  # noqa: ANN202
