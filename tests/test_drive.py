@@ -499,10 +499,13 @@ def test_table_of_a_run_off_the_simulator_prints() -> None:
     assert "0.50" in lines[3]
 
 
-def test_the_vo_settings_of_the_config_reach_the_running_system(tmp_path: Path) -> None:
+def test_the_vo_settings_of_the_config_reach_the_running_system(runs, tmp_path: Path) -> None:
     """--set sensors.vo.min_inliers=1000 (more windows than the grid has) rejects every
-    increment of the run: the VO settings are the ones the VO worker uses."""
-    s = drive(tmp_path / "r", "--duration", "1.5", "--set", "sensors.vo.min_inliers=1000")
+    increment of the run: the VO settings are the ones the VO worker uses. The same run
+    without it (the same-seed test's) rejects none."""
+    s = drive(
+        tmp_path / "r", "--duration", "1.5", "--seed", "3", "--set", "sensors.vo.min_inliers=1000"
+    )
     assert s["vo"]["frames"] > 10 and s["vo"]["rejected"] == s["vo"]["frames"]
-    ok = drive(tmp_path / "ok", "--duration", "1.5")
+    ok = runs("repeat-1", "--duration", "4", "--seed", "3")
     assert ok["vo"]["frames"] > 10 and ok["vo"]["rejected"] == 0
