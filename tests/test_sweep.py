@@ -318,7 +318,7 @@ def _wait(cond, what: str, limit_s: float = 120.0) -> None:
 def test_an_interrupted_sweep_loses_only_the_runs_in_flight(tmp_path: Path, sig) -> None:
     grid = write_grid(
         tmp_path,
-        {"fixed": {**SHORT, "duration_s": 2}, "axes": {"mode": ["none"], "seed": [0, 1, 2, 3]}},
+        {"fixed": {**SHORT, "duration_s": 4}, "axes": {"mode": ["none"], "seed": [0, 1, 2, 3]}},
     )
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "rover_hil.cli", "sweep", str(grid), "--out", str(out)]
