@@ -233,11 +233,9 @@ def test_drive_over_the_hardware_builder_prints_its_table(
         assert cfg["sensors"]["camera"]["device"].startswith("/dev/video")
         assert summary["vo"]["frames"] > 0 and summary["vo"]["bad_frames"] == 0
     # Function, not timing: at F 30-60 a sensor cycle takes seconds of guest time, so a
-    # few SYNCs are what a 5 s drive gets (4-16 seen; 2, 4.1 s apart, in a make test at host
-    # load 11-13 while a second guest booted beside it), each answered (fresh feedback).
-    # Two SYNCs, one interval, are what shows that.
+    # few SYNCs are what a 5 s drive gets; each was answered (fresh feedback).
     iv = sync_intervals(out / "run" / "can.log")
-    assert iv.size >= 1 and np.all(iv > 0)
+    assert iv.size >= 2 and np.all(iv > 0)
     assert summary["loops"]["sensor"]["cycles"] >= 2
     assert not any(e["kind"] == "feedback_missing" for e in summary["events"])
     times = _times(out)
