@@ -9,12 +9,13 @@ got; everything that depends on it lives here.
   the rover.
 - `builtin_sim_io(cfg, faults)`: firmware_sim in this process, found through the
   `rover_hil.simulators` entry point that firmware_sim registers (pyproject.toml), so
-  rover_hil never imports it. A private python-can virtual channel per run (two runs in one
+  rover_hil never imports it. A private in-process channel per run (two runs in one
   process never cross-talk), serial lines and camera handed over in memory, fault
   injection, the truth tap, and lockstep: the simulator advances only on SYNC, so a run may
   go on simulated time.
-- `rover_io(cfg, faults)`: the choice. A bus profile on python-can's `virtual` interface
-  (config/bus/sim.yaml) has no far end but the built-in simulator; any other is hardware.
+- `rover_io(cfg, faults)`: the choice. A bus profile on an in-process interface
+  (`inprocess`, drivers/can_inprocess.py, config/bus/sim.yaml; or python-can's `virtual`)
+  has no far end but the built-in simulator; any other is hardware.
 """
 
 from __future__ import annotations
@@ -68,9 +69,13 @@ def builtin_simulator() -> SimFactory:
     )
 
 
+# In-process python-can interfaces: nothing but the built-in simulator can be at their far end.
+IN_PROCESS_INTERFACES = frozenset({"inprocess", "virtual"})
+
+
 def is_builtin(cfg: Config) -> bool:
     """True if the bus profile's far end is the built-in simulator."""
-    return cfg.bus.interface == "virtual"
+    return cfg.bus.interface in IN_PROCESS_INTERFACES
 
 
 def rover_io(
@@ -198,7 +203,7 @@ class _BuiltinSimIO(_IO):
             },
             faults=faults,
         )
-        # A private virtual channel per run: two runs in one process never cross-talk.
+        # A private in-process channel per run: two runs in one process never cross-talk.
         bus = dataclasses.replace(cfg.bus, channel=f"{cfg.bus.channel}-{os.getpid()}-{id(self)}")
         self.cfg = dataclasses.replace(cfg, bus=bus)
         self._realtime = realtime

@@ -258,7 +258,7 @@ class SensorsConfig:
 class BusConfig:
     name: str
     interface: Literal[
-        "virtual", "socketcan", "pcan", "kvaser", "ixxat", "vector", "slcan", "serial"
+        "virtual", "socketcan", "pcan", "kvaser", "ixxat", "vector", "slcan", "serial", "inprocess"
     ]
     channel: str
     bitrate: int = num(gt=0, le=1_000_000)

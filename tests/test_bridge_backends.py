@@ -84,7 +84,7 @@ def backend(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Backend]
         sim_link_dir=str(link),
     )
     cfg = dataclasses.replace(base, bus=bus_cfg)
-    far_bus = can.Bus(interface="virtual", channel=bus_cfg.channel)
+    far_bus = can.Bus(interface=bus_cfg.interface, channel=bus_cfg.channel)
     far = create_linked(cfg, far_bus, link)
     far.start()
     stopped: list[bool] = []

@@ -35,7 +35,7 @@ def test_shipped_config_loads_and_has_the_papers_numbers() -> None:
     g = c.control.gains
     assert (g.k1, g.k2, g.k3, g.k4, g.k5, g.k6) == (100.0, 2.0, 0.2, 0.05, 2.0, 0.2)
     assert c.control.loops.sensor_hz == 50.0 and c.control.loops.control_hz == 5.0
-    assert c.bus.interface == "virtual"
+    assert c.bus.interface == "inprocess"
     t1 = config.load_soil("toyoura-table1")
     assert (t1.kphi, t1.n, t1.kx_m, t1.ky_m, t1.friction_angle_deg) == (
         1203.54,
@@ -103,9 +103,9 @@ BAD = [
     ),
     (
         "bus/sim.yaml",
-        "interface: virtual",
+        "interface: inprocess",
         "interface: carrier-pigeon",
-        "{f}: interface: must be one of virtual, socketcan, pcan, kvaser, ixxat, vector, slcan, serial (got 'carrier-pigeon')",
+        "{f}: interface: must be one of virtual, socketcan, pcan, kvaser, ixxat, vector, slcan, serial, inprocess (got 'carrier-pigeon')",
     ),
     (
         "drives.yaml",

@@ -1,5 +1,8 @@
-# Built-in simulator: python-can's in-process virtual bus.
-interface: virtual
+# Built-in simulator: the in-process python-can interface `inprocess` (drivers/can_inprocess.py,
+# registered through python-can's can.interface entry point): every frame is copied once and
+# shared read-only by its receivers. python-can's `virtual` works too (a deep copy per
+# receiver, about 5x the delivery cost: docs/PERFORMANCE.md).
+interface: inprocess
 channel: rover-hil
 bitrate: 1000000
 # The built-in simulator's drives live in the bridge's own Python process: their heartbeat

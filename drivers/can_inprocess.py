@@ -1,0 +1,150 @@
+"""`inprocess`: a python-can interface for buses that live in one Python process (the bridge
+and the built-in simulator), registered through python-can's `can.interface` entry point
+(pyproject.toml), so `can.Bus(interface="inprocess", channel=...)` opens it and canopen, the
+Notifier and the loggers use it as any other python-can bus.
+
+Why not python-can's `virtual`: it deep-copies every frame once per receiver and hands it
+over through a `queue.Queue` (a Python-level Condition per put and get); in the accelerated
+simulation that was about a tenth of a SYNC cycle's CPU (docs/PERFORMANCE.md). Here a sent
+frame is copied once into a `SharedFrame` that every receiver gets (the same object), through
+a `queue.SimpleQueue` (C, no Python-level locking).
+
+Frames shared between receivers must not change: a `SharedFrame` is a `can.Message` whose
+attributes cannot be set (AttributeError) and whose `data` is `bytes`, not `bytearray`
+(TypeError on item assignment). A receiver that wants to change a frame copies it first
+(`copy.copy(frame)` gives a plain, mutable `can.Message`). The sender's own Message is never
+kept, so it may reuse it after send().
+
+Semantics otherwise as `virtual`: every other bus on the channel receives each frame, in
+send order per sender, with `is_rx` True, `channel` the channel and `timestamp` the time of
+send() (unless `preserve_timestamps`); with `receive_own_messages` the sender gets its own
+copy with `is_rx` False. No arbitration, no bitrate, no error frames, unbounded queues.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from typing import Any
+
+import can
+from can.typechecking import Channel
+
+_FIELDS = can.Message.__slots__[1:]  # all but __weakref__
+_set = {name: getattr(can.Message, name).__set__ for name in _FIELDS}
+_set_timestamp = _set["timestamp"]
+_set_arbitration_id = _set["arbitration_id"]
+_set_is_extended_id = _set["is_extended_id"]
+_set_is_remote_frame = _set["is_remote_frame"]
+_set_is_error_frame = _set["is_error_frame"]
+_set_channel = _set["channel"]
+_set_dlc = _set["dlc"]
+_set_data = _set["data"]
+_set_is_fd = _set["is_fd"]
+_set_is_rx = _set["is_rx"]
+_set_bitrate_switch = _set["bitrate_switch"]
+_set_error_state_indicator = _set["error_state_indicator"]
+
+
+class SharedFrame(can.Message):
+    """A received frame that several receivers share: read-only (see the module docstring)."""
+
+    __slots__ = ()
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError(
+            f"a frame of the inprocess bus is shared by its receivers and cannot be changed "
+            f"(set {name!r}): copy.copy() it first"
+        )
+
+    def __delattr__(self, name: str) -> None:
+        raise AttributeError(f"a frame of the inprocess bus cannot be changed (del {name!r})")
+
+
+def shared_frame(msg: can.Message, timestamp: float, channel: Channel, is_rx: bool) -> SharedFrame:
+    """A SharedFrame with `msg`'s content (data copied into bytes)."""
+    f = object.__new__(SharedFrame)
+    _set_timestamp(f, timestamp)
+    _set_arbitration_id(f, msg.arbitration_id)
+    _set_is_extended_id(f, msg.is_extended_id)
+    _set_is_remote_frame(f, msg.is_remote_frame)
+    _set_is_error_frame(f, msg.is_error_frame)
+    _set_channel(f, channel)
+    data = msg.data
+    data = b"" if data is None or msg.is_remote_frame else bytes(data)
+    _set_data(f, data)
+    _set_dlc(f, msg.dlc if msg.dlc is not None else len(data))
+    _set_is_fd(f, msg.is_fd)
+    _set_is_rx(f, is_rx)
+    _set_bitrate_switch(f, msg.bitrate_switch)
+    _set_error_state_indicator(f, msg.error_state_indicator)
+    return f
+
+
+# channel -> the buses on it; replaced (never changed in place) under _lock, so that send()
+# reads a consistent tuple without taking the lock
+_channels: dict[Channel, tuple[InProcessBus, ...]] = {}
+_lock = threading.Lock()
+
+
+class InProcessBus(can.BusABC):
+    """One node's connection to an in-process channel (any hashable name)."""
+
+    def __init__(
+        self,
+        channel: Channel = "inprocess",
+        receive_own_messages: bool = False,
+        preserve_timestamps: bool = False,
+        **kwargs: Any,
+    ) -> None:
+        kwargs.pop("bitrate", None)  # no wire: nothing to set (accepted as virtual does)
+        super().__init__(channel=channel, receive_own_messages=receive_own_messages, **kwargs)
+        self.channel_id = channel
+        self.channel_info = f"in-process bus channel {channel}"
+        self.receive_own_messages = receive_own_messages
+        self.preserve_timestamps = preserve_timestamps
+        self._can_protocol = can.CanProtocol.CAN_20
+        self._queue: queue.SimpleQueue[SharedFrame] = queue.SimpleQueue()
+        self._open = True
+        with _lock:
+            _channels[channel] = (*_channels.get(channel, ()), self)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[SharedFrame | None, bool]:
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+        try:
+            return self._queue.get(timeout=timeout), False
+        except queue.Empty:
+            return None, False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+        stamp = msg.timestamp if self.preserve_timestamps else time.time()
+        frame = None
+        for bus in _channels.get(self.channel_id, ()):
+            if bus is self:
+                if self.receive_own_messages:
+                    self._queue.put(shared_frame(msg, stamp, self.channel_id, False))
+                continue
+            if frame is None:
+                frame = shared_frame(msg, stamp, self.channel_id, True)
+            bus._queue.put(frame)
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        if not self._open:
+            return
+        self._open = False
+        with _lock:
+            rest = tuple(b for b in _channels.get(self.channel_id, ()) if b is not self)
+            if rest:
+                _channels[self.channel_id] = rest
+            else:
+                _channels.pop(self.channel_id, None)
+
+    @staticmethod
+    def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
+        with _lock:
+            return [{"interface": "inprocess", "channel": ch} for ch in _channels]

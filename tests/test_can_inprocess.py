@@ -1,0 +1,187 @@
+"""The `inprocess` python-can interface (drivers/can_inprocess.py): found through python-can's
+`can.interface` entry point of the installed package, real CANopen traffic through it (the
+master of drivers/motors.py against the emulated drives: SDO, NMT, PDO on SYNC, heartbeats),
+and the read-only frames its receivers share."""
+
+from __future__ import annotations
+
+import asyncio
+import copy
+import struct
+import subprocess
+import sys
+import uuid
+from importlib.metadata import entry_points
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from drivers import cia402
+from drivers.can_inprocess import InProcessBus, SharedFrame
+from drivers.motors import MotorController
+from firmware_sim.drives import DriveArray
+from rover_hil import config
+
+pytestmark = pytest.mark.timeout(60)
+EDS = Path(__file__).resolve().parent.parent / "config" / "drives.eds"
+
+
+def _channel() -> str:
+    return f"ip-{uuid.uuid4().hex}"
+
+
+def _frame(can_id: int, data: bytes = b"") -> can.Message:
+    return can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
+
+
+def test_the_entry_point_resolves_from_the_installed_package(tmp_path: Path) -> None:
+    """A fresh interpreter outside the source tree opens the interface by name alone."""
+    (ep,) = [e for e in entry_points(group="can.interface") if e.name == "inprocess"]
+    assert ep.value == "drivers.can_inprocess:InProcessBus" and ep.load() is InProcessBus
+    code = (
+        "import can\n"
+        "a = can.Bus(interface='inprocess', channel='c'); b = can.Bus(interface='inprocess', channel='c')\n"
+        "a.send(can.Message(arbitration_id=0x123, data=b'\\x01', is_extended_id=False))\n"
+        "m = b.recv(1.0)\n"
+        "print(type(a).__module__, type(a).__name__, hex(m.arbitration_id), m.data.hex())\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split() == ["drivers.can_inprocess", "InProcessBus", "0x123", "01"]
+
+
+def test_receivers_share_one_read_only_frame_and_the_sender_keeps_its_own() -> None:
+    ch = _channel()
+    tx = can.Bus(interface="inprocess", channel=ch, receive_own_messages=True)
+    rx1 = can.Bus(interface="inprocess", channel=ch)
+    rx2 = can.Bus(interface="inprocess", channel=ch)
+    other = can.Bus(interface="inprocess", channel=_channel())  # another channel: nothing
+    try:
+        msg = _frame(0x181, b"\x01\x02\x03")
+        tx.send(msg)
+        msg.data[0] = 0xFF  # the sender may reuse its Message: the frames already sent keep
+        msg.arbitration_id = 0x999
+        a, b, own = rx1.recv(1.0), rx2.recv(1.0), tx.recv(1.0)
+        assert a is b and isinstance(a, SharedFrame) and isinstance(a, can.Message)
+        assert (a.arbitration_id, bytes(a.data), a.dlc, a.is_rx, a.channel) == (
+            0x181,
+            b"\x01\x02\x03",
+            3,
+            True,
+            ch,
+        )
+        assert own is not a and not own.is_rx and own.data == a.data
+        with pytest.raises(TypeError):
+            a.data[0] = 0  # bytes: a receiver cannot change what the others see
+        with pytest.raises(AttributeError, match="copy.copy"):
+            a.arbitration_id = 1
+        mine = copy.copy(a)  # the documented way to a frame one may change
+        mine.data[0] = 9
+        mine.arbitration_id = 0x182
+        assert type(mine) is can.Message and a.data[0] == 1 and a.arbitration_id == 0x181
+        assert copy.deepcopy(a).equals(a)
+        assert other.recv(0.05) is None and rx1.recv(0) is None
+        # remote frames carry no data; order per sender is kept
+        for i in range(5):
+            tx.send(_frame(0x700 + i))
+        tx.send(
+            can.Message(arbitration_id=0x701, is_remote_frame=True, dlc=1, is_extended_id=False)
+        )
+        got = [rx1.recv(1.0) for _ in range(6)]
+        assert [m.arbitration_id for m in got] == [0x700, 0x701, 0x702, 0x703, 0x704, 0x701]
+        assert got[-1].is_remote_frame and got[-1].data == b"" and got[-1].dlc == 1
+    finally:
+        for bus in (tx, rx1, rx2, other):
+            bus.shutdown()
+
+
+def test_filters_shutdown_and_a_closed_bus() -> None:
+    ch = _channel()
+    tx = can.Bus(interface="inprocess", channel=ch)
+    rx = can.Bus(
+        interface="inprocess",
+        channel=ch,
+        can_filters=[{"can_id": 0x080, "can_mask": 0x7FF, "extended": False}],
+    )
+    try:
+        tx.send(_frame(0x181, b"\x00"))
+        tx.send(_frame(0x080))
+        assert rx.recv(1.0).arbitration_id == 0x080 and rx.recv(0.05) is None
+        assert {"interface": "inprocess", "channel": ch} in InProcessBus._detect_available_configs()
+        rx.shutdown()
+        tx.send(_frame(0x080))  # nobody listens any more: fine, as on a wire
+        with pytest.raises(can.CanOperationError):
+            rx.recv(0)
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    with pytest.raises(can.CanOperationError):
+        tx.send(_frame(0x080))
+    assert {"interface": "inprocess", "channel": ch} not in InProcessBus._detect_available_configs()
+
+
+def test_canopen_master_and_emulated_drives_through_it() -> None:
+    """The master boots the eight emulated drives through the interface (NMT reset, boot-ups,
+    SDO configuration and the CiA 402 walk, NMT start), streams PDOs on SYNC, sees the
+    drives' heartbeats, and an NMT stop silences a node's PDOs. Every frame its listeners
+    got is a SharedFrame."""
+    cfg = config.load()
+    ch = _channel()
+    sim_bus = can.Bus(interface="inprocess", channel=ch)
+    bus = can.Bus(interface="inprocess", channel=ch, receive_own_messages=True)
+    drives = DriveArray(sim_bus, cfg, EDS)
+    drives.start()
+    mc = MotorController(cfg, bus, EDS)
+    seen: list[can.Message] = []
+
+    class Tap(can.Listener):
+        def on_message_received(self, msg: can.Message) -> None:
+            seen.append(msg)
+
+    mc.add_listener(Tap())
+
+    async def main() -> None:
+        try:
+            await mc.start()
+            for nid in range(1, 9):
+                assert drives.state(nid) is cia402.State.OPERATION_ENABLED
+                assert mc.identity(nid)[3] == nid  # 0x1018:4 over SDO (expedited upload)
+            # a segmented SDO upload (the device name, longer than 4 bytes)
+            name = await asyncio.to_thread(lambda: mc.nodes[1].remote.sdo.upload(0x1008, 0))
+            assert len(name) > 4
+            rate = np.array([1.0, 1.2, 1.4, 1.6])
+            mc.set_targets(np.zeros(4), rate)
+            for _ in range(60):
+                mc.sync()
+                fb = await mc.wait_feedback(1.0)
+            assert all(fb.fresh.values())
+            np.testing.assert_allclose(fb.wheel_rate_rad_s, rate, atol=1e-3)
+            await asyncio.sleep(0.3)  # heartbeats every heartbeat_producer_ms
+            assert all(n.hb_last is not None and n.nmt_state == 0x05 for n in mc.nodes.values())
+            mc.nodes[3].remote.nmt.send_command(0x02)  # NMT stop node 3: no PDOs from it
+            await asyncio.sleep(0.05)
+            mc.sync()
+            fb = await mc.wait_feedback(0.3)
+            assert fb.stale_nodes == [3] and drives.nmt_state(3) == "STOPPED"
+        finally:
+            await mc.close()
+
+    try:
+        asyncio.run(main())
+    finally:
+        drives.stop()
+        bus.shutdown()
+        sim_bus.shutdown()
+    kinds = {m.arbitration_id >> 7 for m in seen}
+    # NMT (own), SYNC (own), TPDO1-2, RPDO1, SDO response and request, heartbeat
+    assert {0x0, 0x1, 0x3, 0x4, 0x5, 0xB, 0xC, 0xE} <= kinds, sorted(hex(k) for k in kinds)
+    assert all(type(m) is SharedFrame for m in seen)
+    boot_ups = [m for m in seen if m.arbitration_id >> 7 == 0xE and m.data == b"\x00"]
+    assert {m.arbitration_id & 0x7F for m in boot_ups} == set(range(1, 9))
+    sdo = [m for m in seen if 0x581 <= m.arbitration_id <= 0x588]
+    assert sdo and all(m.is_rx and len(m.data) == 8 for m in sdo)
+    scs = {struct.unpack_from("<B", m.data)[0] >> 5 for m in sdo}
+    assert {2, 3, 0} <= scs  # upload and download responses, a segment
