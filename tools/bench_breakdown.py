@@ -41,9 +41,10 @@ NO_VO_LIMIT = ["--set", "control.safety.vo_max_dropout_s=1000000"]
 
 # (substring of the file path, component); the first match wins.
 COMPONENTS: list[tuple[str, str]] = [
-    ("can/interfaces/virtual", "bus delivery (python-can virtual bus)"),
-    ("/copy.py", "bus delivery (python-can virtual bus)"),
-    ("copyreg", "bus delivery (python-can virtual bus)"),
+    ("can/interfaces/virtual", "bus delivery (python-can interface)"),
+    ("drivers/can_inprocess", "bus delivery (python-can interface)"),
+    ("/copy.py", "bus delivery (python-can interface)"),
+    ("copyreg", "bus delivery (python-can interface)"),
     ("drivers/motors", "CAN master (drivers/motors.py)"),
     ("drivers/cia402", "CAN master (drivers/motors.py)"),
     ("drivers/can_bus", "CAN master (drivers/motors.py)"),
@@ -82,9 +83,15 @@ def component(filename: str) -> str:
     return "other Python"
 
 
+SETS: list[str] = []  # --set KEY=VALUE of the command line, for every run (A/B comparisons)
+
+
 def _drive_args(out: Path, duration: float, camera: bool) -> list[str]:
     args = ["drive", "--path", "straight", "--out", str(out), "--duration", f"{duration:g}"]
-    return [*args, "--json"] if camera else [*NO_VO_LIMIT, *args, "--no-camera", "--json"]
+    sets = [x for kv in SETS for x in ("--set", kv)]
+    if camera:
+        return [*sets, *args, "--json"]
+    return [*sets, *NO_VO_LIMIT, *args, "--no-camera", "--json"]
 
 
 def _name_notifiers() -> None:
@@ -272,6 +279,8 @@ def report(name: str, a: dict, b: dict) -> list[str]:
     )
     own = b["own_s"]
     tot = sum(own.values())
+    if not own:
+        return lines
     lines.append(
         f"  profile by component (profiled run, {b['wall_s']:.1f} s wall, shares of its "
         "CPU; ms scaled to the unprofiled run's CPU per cycle):"
@@ -292,7 +301,12 @@ def main() -> int:
     ap.add_argument("--no-camera", action="store_true", help="only the run without camera")
     ap.add_argument("--quick", action="store_true", help="8 s runs")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="config override"
+    )
+    ap.add_argument("--no-profile", action="store_true", help="per-thread CPU only (quicker)")
     args = ap.parse_args()
+    SETS.extend(args.set)
     dur = 8.0 if args.quick else args.duration
     _name_notifiers()
     tmp = Path(tempfile.mkdtemp(prefix="bench_breakdown-"))
@@ -302,11 +316,15 @@ def main() -> int:
     elif args.no_camera:
         cases = [("no camera", False)]
     figures = {}
-    print(f"per-cycle breakdown of rover-hil drive --path straight (lockstep); runs in {tmp}")
+    sets = f" with --set {' '.join(SETS)}" if SETS else ""
+    print(f"per-cycle breakdown of rover-hil drive --path straight (lockstep){sets}; runs in {tmp}")
     for name, cam in cases:
         key = name.replace(" ", "_")
         a = per_thread(tmp / f"{key}-threads", dur, cam)
-        b = profiled(tmp / f"{key}-profile", dur, cam)
+        if args.no_profile:
+            b = {"wall_s": 0.0, "cycles": a["cycles"], "own_s": {}, "other": []}
+        else:
+            b = profiled(tmp / f"{key}-profile", dur, cam)
         figures[name] = {"threads": a, "profile": b}
         print("\n".join(report(name, a, b)))
     if args.json:

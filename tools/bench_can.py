@@ -1,7 +1,10 @@
-"""Benchmark of the CAN cycle on python-can's virtual bus (master and drives in one process).
+"""Benchmark of the CAN cycle on an in-process python-can bus (master and drives in one process).
+
+The interface is the built-in simulator's (config/bus/sim.yaml: `inprocess`) unless
+`--interface` names another (`virtual`: python-can's own, for comparison).
 
 Measures, in the same run:
-- baseline: a bare SYNC -> one-reply round trip between two virtual Bus objects (no canopen),
+- baseline: a bare SYNC -> one-reply round trip between two Bus objects (no canopen),
 - ours: sync() -> wait_feedback() of drivers.motors.MotorController against
   firmware_sim.drives.DriveArray (8 nodes, 16 TPDOs per SYNC), as fast as possible
   (the accelerated lockstep case): cycles/s, round trip p50/p99, frames per cycle,
@@ -39,11 +42,11 @@ class _Counter(can.Listener):
         self.n += 1
 
 
-def baseline(n: int) -> list[float]:
+def baseline(n: int, interface: str) -> list[float]:
     """Bare python-can: SYNC out, a reply from a thread, back: the floor of any round trip."""
     ch = uuid.uuid4().hex
-    a = can.Bus(interface="virtual", channel=ch)
-    b = can.Bus(interface="virtual", channel=ch)
+    a = can.Bus(interface=interface, channel=ch)
+    b = can.Bus(interface=interface, channel=ch)
     stop = threading.Event()
 
     def echo() -> None:
@@ -68,11 +71,11 @@ def baseline(n: int) -> list[float]:
     return rtt
 
 
-async def ours(cfg: config.Config, n: int, seconds: float) -> dict[str, float]:
+async def ours(cfg: config.Config, n: int, seconds: float, interface: str) -> dict[str, float]:
     ch = uuid.uuid4().hex
-    sim_bus = can.Bus(interface="virtual", channel=ch)
-    bus = can.Bus(interface="virtual", channel=ch)
-    spy = can.Bus(interface="virtual", channel=ch)
+    sim_bus = can.Bus(interface=interface, channel=ch)
+    bus = can.Bus(interface=interface, channel=ch)
+    spy = can.Bus(interface=interface, channel=ch)
     counter = _Counter()
     spy_notifier = can.Notifier(spy, [counter], timeout=0.05)
     drives = DriveArray(sim_bus, cfg, EDS)
@@ -138,11 +141,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=2000)
     ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--interface", default=None, help="python-can interface (default: sim's)")
     args = ap.parse_args()
     cfg = config.load()
-    base = baseline(args.cycles)
-    res = asyncio.run(ours(cfg, args.cycles, args.seconds))
+    interface = args.interface or cfg.bus.interface
+    base = baseline(args.cycles, interface)
+    res = asyncio.run(ours(cfg, args.cycles, args.seconds, interface))
     b50 = statistics.median(base) * 1e3
+    print(f"python-can interface {interface!r}")
     print(f"baseline bare python-can SYNC->1 reply round trip: p50 {b50:.3f} ms")
     print(
         f"ours sync()->wait_feedback() (8 nodes, 16 TPDOs): p50 {res['rtt_p50_ms']:.3f} ms, "
