@@ -4,6 +4,8 @@
 - `gate_canopen`: only classic CAN data frames with 11-bit identifiers reach a canopen
   Network. canopen dispatches on the arbitration ID alone, so a 29-bit J1939 frame with ID 0
   would be taken for an NMT command; remote and FD frames are no CANopen (CiA 301) either.
+- `connect_network`: canopen's Network.connect(); on the in-process interface, optionally
+  with every frame for it dispatched in the thread that sent it (lockstep: no hand-off).
 - `PeriodicFrames`: periodic frames (heartbeats). Where the bus has a kernel timer (SocketCAN's
   broadcast manager) that sends them; elsewhere one schedule is served by a timer thread
   and, when that thread is late, by the caller's own periodic path (the SYNC path): never both.
@@ -18,6 +20,7 @@ from collections.abc import Callable
 
 import can
 
+from drivers.can_inprocess import InProcessBus
 from rover_hil.sections import BusConfig
 from rover_hil.validate import ConfigError
 
@@ -82,6 +85,31 @@ def gate_canopen(network, on_foreign: Callable[[can.Message], None] | None = Non
     if network.notifier is not None:
         raise RuntimeError("gate_canopen must be called before Network.connect()")
     network.listeners = [_Gate(network, on_foreign)]
+
+
+def connect_network(network, in_sender_thread: bool = False) -> bool:  # noqa: ANN001
+    """`network.connect()` (a canopen Network on a given bus). With `in_sender_thread` and a
+    bus that can (the `inprocess` interface), the frames for this network are dispatched to
+    its Notifier's listeners by the thread that sent them, before that send returns: a
+    lockstep SYNC is then answered, and the answers handled, in the master's own thread.
+    True if so; on any other bus (or without the flag) the Notifier's thread dispatches."""
+    bus = network.bus
+    able = in_sender_thread and isinstance(bus, InProcessBus)
+    if able:
+        bus.hold()  # before the Notifier's thread starts: it never gets a frame
+    network.connect()  # the bus is given: this only makes the bus's one Notifier
+    if able:
+        bus.dispatch_in_sender(network.notifier.listeners)
+    return able
+
+
+def disconnect_network(network) -> None:  # noqa: ANN001
+    """Stop the network's Notifier (its listeners' stop()); frames queue on the bus again."""
+    bus = network.bus
+    if isinstance(bus, InProcessBus):
+        bus.dispatch_in_sender(None)
+    if network.notifier is not None:
+        network.notifier.stop(1.0)
 
 
 class PeriodicTask:

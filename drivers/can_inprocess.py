@@ -18,18 +18,31 @@ kept, so it may reuse it after send().
 Semantics otherwise as `virtual`: every other bus on the channel receives each frame, in
 send order per sender, with `is_rx` True, `channel` the channel and `timestamp` the time of
 send() (unless `preserve_timestamps`); with `receive_own_messages` the sender gets its own
-copy with `is_rx` False. No arbitration, no bitrate, no error frames, unbounded queues.
+copy with `is_rx` False (before the others: an answer to a frame is never received before the
+frame itself). No arbitration, no bitrate, no error frames, unbounded queues.
+
+Dispatch in the sender's thread (`hold()`, then `dispatch_in_sender(listeners)`): instead of
+waiting in the queue for recv() (a Notifier thread), each frame for this bus is handed to
+`listeners` (a Notifier's) by the thread that sent it, before its send() returns; one frame at
+a time, in queue order, under this bus's dispatch lock (as a Notifier thread would). A
+lockstep simulation uses it: the master's SYNC is then answered, and the answers handled, in
+the master's own thread, with no thread hand-off (drivers/can_bus.connect_dispatching). A
+listener's exception goes to its `on_error` and the log, never to the sender.
 """
 
 from __future__ import annotations
 
+import logging
 import queue
 import threading
 import time
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import can
 from can.typechecking import Channel
+
+log = logging.getLogger(__name__)
 
 _FIELDS = can.Message.__slots__[1:]  # all but __weakref__
 _set = {name: getattr(can.Message, name).__set__ for name in _FIELDS}
@@ -107,12 +120,20 @@ class InProcessBus(can.BusABC):
         self._can_protocol = can.CanProtocol.CAN_20
         self._queue: queue.SimpleQueue[SharedFrame] = queue.SimpleQueue()
         self._open = True
+        self._closed = threading.Event()
+        # hold() / dispatch_in_sender(): recv() gets nothing; senders dispatch to _listeners
+        self._held = False
+        self._listeners: Sequence[Callable[[can.Message], object]] | None = None
+        self._dispatch_lock = threading.RLock()
         with _lock:
             _channels[channel] = (*_channels.get(channel, ()), self)
 
     def _recv_internal(self, timeout: float | None) -> tuple[SharedFrame | None, bool]:
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
+        if self._held:  # the senders dispatch this bus's frames
+            self._closed.wait(timeout)
+            return None, False
         try:
             return self._queue.get(timeout=timeout), False
         except queue.Empty:
@@ -122,21 +143,61 @@ class InProcessBus(can.BusABC):
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
         stamp = msg.timestamp if self.preserve_timestamps else time.time()
+        if self.receive_own_messages:
+            self._deliver(shared_frame(msg, stamp, self.channel_id, False))
         frame = None
         for bus in _channels.get(self.channel_id, ()):
-            if bus is self:
-                if self.receive_own_messages:
-                    self._queue.put(shared_frame(msg, stamp, self.channel_id, False))
-                continue
-            if frame is None:
-                frame = shared_frame(msg, stamp, self.channel_id, True)
-            bus._queue.put(frame)
+            if bus is not self:
+                if frame is None:
+                    frame = shared_frame(msg, stamp, self.channel_id, True)
+                bus._deliver(frame)
+
+    def _deliver(self, frame: SharedFrame) -> None:
+        self._queue.put(frame)
+        if self._listeners is not None:
+            self._drain()
+
+    def _drain(self) -> None:
+        # Whoever holds the lock dispatches every queued frame, in order; a sender that
+        # waited for the lock finds its frame dispatched already (before its send() returns).
+        with self._dispatch_lock:
+            listeners = self._listeners
+            while listeners is not None:
+                try:
+                    frame = self._queue.get_nowait()
+                except queue.Empty:
+                    return
+                for listener in listeners:
+                    try:
+                        listener(frame)
+                    except Exception as e:  # a receiver's failure is not the sender's
+                        _listener_failed(listener, frame, e)
+
+    # ----------------------------------------------------------------- sender dispatch
+    def hold(self) -> None:
+        """recv() returns nothing from now on: frames wait for dispatch_in_sender(). Call it
+        before the Notifier that will read this bus starts, so that it never gets a frame."""
+        self._held = True
+
+    def dispatch_in_sender(
+        self, listeners: Sequence[Callable[[can.Message], object]] | None
+    ) -> None:
+        """Dispatch every frame for this bus to `listeners` (e.g. `notifier.listeners`, the
+        list itself, so later add_listener() calls count) in the sending thread, the frames
+        queued so far first. None: back to the queue and recv()."""
+        with self._dispatch_lock:
+            self._listeners = listeners
+            self._held = listeners is not None
+        if listeners is not None:
+            self._drain()
 
     def shutdown(self) -> None:
         super().shutdown()
         if not self._open:
             return
         self._open = False
+        self._listeners = None
+        self._closed.set()
         with _lock:
             rest = tuple(b for b in _channels.get(self.channel_id, ()) if b is not self)
             if rest:
@@ -148,3 +209,14 @@ class InProcessBus(can.BusABC):
     def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
         with _lock:
             return [{"interface": "inprocess", "channel": ch} for ch in _channels]
+
+
+def _listener_failed(listener: object, frame: can.Message, exc: Exception) -> None:
+    """As a Notifier thread would: the listener's on_error, and the log."""
+    log.warning("listener %s failed on frame 0x%03X: %s", listener, frame.arbitration_id, exc)
+    on_error = getattr(listener, "on_error", None)
+    if on_error is not None:
+        try:
+            on_error(exc)
+        except Exception as e:
+            log.warning("listener %s on_error failed: %s", listener, e)

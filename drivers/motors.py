@@ -39,7 +39,7 @@ import numpy as np
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from drivers import cia402
-from drivers.can_bus import PeriodicFrames, gate_canopen
+from drivers.can_bus import PeriodicFrames, connect_network, disconnect_network, gate_canopen
 from drivers.thread_waiters import KEEP_WAITING, ThreadWaiters
 from rover_hil.config import Config
 from rover_hil.sections import WHEEL_NAMES
@@ -841,15 +841,16 @@ class MotorController:
         if self._beats is not None:
             self._beats.close()
             self._beats = None
-        if self.network.notifier is not None:
-            self.network.notifier.stop(1.0)
+        disconnect_network(self.network)
         self._connected = False
 
     # ----------------------------------------------------------------- misc
     def _connect(self) -> None:
         if self._connected:
             return
-        self.network.connect()  # the bus is given: this only makes the bus's one Notifier
+        # Lockstep on the in-process bus: the drives' answers are handled in the thread that
+        # sent the SYNC (theirs is the same one), no hand-off to a receive thread.
+        connect_network(self.network, in_sender_thread=self._sync_clock)
         self.network.notifier.add_listener(_ErrorListener(self))
         for listener in self._extra_listeners:
             self.network.notifier.add_listener(listener)

@@ -56,7 +56,16 @@ class ThreadWaiters:
         """Every waiter checks again. From any thread, not holding the lock."""
         with self._lock:
             waiters, self._waiters = self._waiters, []
+        if not waiters:
+            return
+        try:
+            here = asyncio.get_running_loop()
+        except RuntimeError:
+            here = None
         for loop, fut in waiters:
+            if loop is here:  # woken from the loop's own thread (in-sender CAN dispatch)
+                loop.call_soon(_resolve, fut)  # no self-pipe write, no selector wake-up
+                continue
             with contextlib.suppress(RuntimeError):  # that loop is closed: nobody waits
                 loop.call_soon_threadsafe(_resolve, fut)
 

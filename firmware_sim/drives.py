@@ -37,7 +37,13 @@ import numpy as np
 from canopen.sdo import SdoAbortedError
 
 from drivers import cia402
-from drivers.can_bus import PeriodicFrames, PeriodicTask, gate_canopen
+from drivers.can_bus import (
+    PeriodicFrames,
+    PeriodicTask,
+    connect_network,
+    disconnect_network,
+    gate_canopen,
+)
 from firmware_sim import cia402 as state_machine
 from firmware_sim.motor_model import MotorModel
 from rover_hil.config import Config
@@ -566,7 +572,9 @@ class DriveArray:
         """Connect, boot every drive (boot-up frame, PRE-OPERATIONAL, heartbeat)."""
         if self._started:
             return
-        self.network.connect()  # uses the given bus; makes the one Notifier of this bus
+        # Lockstep on the in-process bus: a SYNC is answered in the thread that sent it (the
+        # master's), no hand-off to a receive thread; else this bus's Notifier thread.
+        connect_network(self.network, in_sender_thread=self.sync_clock)
         if self.sync_clock:
             self.network.sync_frames = _SyncTimeFrames(self.network.send_unlossy)
         else:
@@ -597,8 +605,7 @@ class DriveArray:
         if self.network.periodic is not None:
             self.network.periodic.close()
             self.network.periodic = None
-        if self.network.notifier is not None:
-            self.network.notifier.stop(1.0)
+        disconnect_network(self.network)
         self._started = False
 
     def step(self, dt: float) -> None:

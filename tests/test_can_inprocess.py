@@ -10,6 +10,8 @@ import copy
 import struct
 import subprocess
 import sys
+import threading
+import time
 import uuid
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -185,3 +187,97 @@ def test_canopen_master_and_emulated_drives_through_it() -> None:
     assert sdo and all(m.is_rx and len(m.data) == 8 for m in sdo)
     scs = {struct.unpack_from("<B", m.data)[0] >> 5 for m in sdo}
     assert {2, 3, 0} <= scs  # upload and download responses, a segment
+
+
+def test_dispatch_in_the_senders_thread() -> None:
+    """hold() + dispatch_in_sender(): the frames queued so far, then every new one, reach the
+    listeners in the sending thread before send() returns; the Notifier's thread gets none;
+    a failing listener is reported to its on_error, not to the sender; None: queued again."""
+    ch = _channel()
+    tx = can.Bus(interface="inprocess", channel=ch)
+    rx = can.Bus(interface="inprocess", channel=ch)
+    got: list[tuple[int, int]] = []
+    errors: list[Exception] = []
+
+    class Record(can.Listener):
+        def on_message_received(self, msg: can.Message) -> None:
+            got.append((msg.arbitration_id, threading.get_ident()))
+
+    class Fail(can.Listener):
+        def on_message_received(self, msg: can.Message) -> None:
+            raise ValueError("no")
+
+        def on_error(self, exc: Exception) -> None:
+            errors.append(exc)
+
+    try:
+        tx.send(_frame(0x100))  # queued before the switch
+        rx.hold()
+        notifier = can.Notifier(rx, [Record(), Fail()], timeout=0.01)
+        time.sleep(0.05)
+        assert got == []  # held: the Notifier's thread gets nothing
+        rx.dispatch_in_sender(notifier.listeners)
+        assert got == [(0x100, threading.get_ident())]  # the queued one, dispatched here
+        done = threading.Event()
+
+        def other() -> None:
+            for i in range(1, 4):
+                tx.send(_frame(0x100 + i))
+            done.set()
+
+        t = threading.Thread(target=other)
+        t.start()
+        t.join()
+        assert [i for i, _ in got] == [0x100, 0x101, 0x102, 0x103]
+        assert {tid for _, tid in got[1:]} == {t.ident}  # in the sender's thread
+        assert len(errors) == 4 and all(isinstance(e, ValueError) for e in errors)
+        rx.dispatch_in_sender(None)
+        tx.send(_frame(0x200))
+        deadline = time.monotonic() + 2.0
+        while len(got) < 5 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert got[-1][0] == 0x200 and got[-1][1] not in (threading.get_ident(), t.ident)
+        notifier.stop()
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
+
+@pytest.mark.parametrize("interface", ["inprocess", "virtual"])
+def test_lockstep_sync_is_answered_in_the_masters_thread(interface: str) -> None:
+    """Master and drives on simulated time (lockstep) on this interface: sync() returns with
+    every node's answer handled (no wait), in the thread that sent the SYNC; on python-can's
+    virtual bus the same master still works, through the receive threads."""
+    cfg = config.load()
+    ch = _channel()
+    sim_bus = can.Bus(interface=interface, channel=ch)
+    bus = can.Bus(interface=interface, channel=ch, receive_own_messages=True)
+    drives = DriveArray(sim_bus, cfg, EDS, sync_clock=True)
+    answered: list[int] = []
+    drives.on_cycle_done = lambda sync, frames: answered.append(threading.get_ident())
+    drives.start()
+    mc = MotorController(cfg, bus, EDS, sync_clock=True)
+
+    async def main() -> None:
+        try:
+            await mc.start()
+            mc.set_targets(np.zeros(4), np.full(4, 1.0))
+            for _ in range(20):
+                mc.sync()
+                if interface == "inprocess":
+                    assert mc.feedback().stale_nodes == []  # answered within sync()
+                    assert answered[-1] == threading.get_ident()
+                fb = await mc.wait_feedback(2.0)
+                assert fb.stale_nodes == []
+        finally:
+            await mc.close()
+
+    try:
+        asyncio.run(main())
+    finally:
+        drives.stop()
+        bus.shutdown()
+        sim_bus.shutdown()
+    assert len(answered) >= 20
+    if interface == "virtual":
+        assert threading.get_ident() not in answered
