@@ -23,7 +23,7 @@ import pytest
 from drivers import cia402
 from drivers.can_inprocess import InProcessBus, SharedFrame
 from drivers.motors import MotorController
-from firmware_sim.drives import DriveArray
+from firmware_sim.drives import MotorNodes
 from rover_hil import config
 
 pytestmark = pytest.mark.timeout(60)
@@ -134,7 +134,7 @@ def test_canopen_master_and_emulated_drives_through_it() -> None:
     ch = _channel()
     sim_bus = can.Bus(interface="inprocess", channel=ch)
     bus = can.Bus(interface="inprocess", channel=ch, receive_own_messages=True)
-    drives = DriveArray(sim_bus, cfg, EDS)
+    drives = MotorNodes(sim_bus, cfg, EDS)
     drives.start()
     mc = MotorController(cfg, bus, EDS)
     seen: list[can.Message] = []
@@ -252,7 +252,7 @@ def test_lockstep_sync_is_answered_in_the_masters_thread(interface: str) -> None
     ch = _channel()
     sim_bus = can.Bus(interface=interface, channel=ch)
     bus = can.Bus(interface=interface, channel=ch, receive_own_messages=True)
-    drives = DriveArray(sim_bus, cfg, EDS, sync_clock=True)
+    drives = MotorNodes(sim_bus, cfg, EDS, sync_clock=True)
     answered: list[int] = []
     drives.on_cycle_done = lambda sync, frames: answered.append(threading.get_ident())
     drives.start()
