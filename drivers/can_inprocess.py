@@ -169,7 +169,8 @@ class InProcessBus(can.BusABC):
                     return
                 for listener in listeners:
                     try:
-                        listener(frame)
+                        # a Listener's own method: Listener.__call__ is one more Python call
+                        getattr(listener, "on_message_received", listener)(frame)
                     except Exception as e:  # a receiver's failure is not the sender's
                         _listener_failed(listener, frame, e)
 

@@ -202,7 +202,16 @@ class _SyncTimeFrames:
 class _Pdo:
     """One valid PDO as configured in the object dictionary (communication + mapping records)."""
 
-    __slots__ = ("number", "cob_id", "trans_type", "entries", "struct", "sizes", "count")
+    __slots__ = (
+        "number",
+        "cob_id",
+        "trans_type",
+        "entries",
+        "struct",
+        "sizes",
+        "count",
+        "samplers",
+    )
 
     def __init__(self, layout: cia402.PdoLayout):
         self.number = layout.number
@@ -212,6 +221,7 @@ class _Pdo:
         self.struct = layout.codec
         self.sizes = [b // 8 for _, _, b in layout.entries]
         self.count = 0  # SYNCs since the last transmission
+        self.samplers: tuple[Callable[[], int], ...] = ()  # a TPDO's entries, sampled on SYNC
 
 
 class _MotorNode:
@@ -299,7 +309,11 @@ class _MotorNode:
                 self._check_pdo_write(index, subindex, data)
                 self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
                 self.rebuild_pdos()
-            elif index in (cia402.TARGET_VELOCITY, cia402.TARGET_POSITION) or index in _PARAMS:
+            elif index in (cia402.TARGET_VELOCITY, cia402.TARGET_POSITION):
+                # every SYNC's RPDO: the target alone (the other parameters are unchanged)
+                self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
+                self.array._load_target(self, index)
+            elif index in _PARAMS:
                 self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
                 self.array._load_params(self)
 
@@ -377,6 +391,7 @@ class _MotorNode:
                     continue
                 pdo = _Pdo(layout)
                 if tx:
+                    pdo.samplers = tuple(self.array._sampler(self, i, s) for i, s, _ in pdo.entries)
                     self.tpdos.append(pdo)
                 else:
                     self.rpdos[pdo.cob_id] = pdo
@@ -832,6 +847,16 @@ class MotorNodes:
             self.motors.lo[i] = float(u.counts_to_rad(lo)) if enabled else -np.inf
             self.motors.hi[i] = float(u.counts_to_rad(hi)) if enabled else np.inf
 
+    def _load_target(self, drv: _MotorNode, index: int) -> None:
+        """A target write: what _load_params makes of it, and only that."""
+        i = drv.wheel
+        if drv.kind == "drive" and index == cia402.TARGET_VELOCITY:
+            u = self.units["drive"]
+            self.motors.target_w[i] = float(u.counts_s_to_rad_s(drv.value(cia402.TARGET_VELOCITY)))
+        elif drv.kind != "drive" and index == cia402.TARGET_POSITION:
+            u = self.units[drv.kind]
+            self.motors.target_delta[i] = float(u.counts_to_rad(drv.value(cia402.TARGET_POSITION)))
+
     def _live(self, drv: _MotorNode, index: int) -> int | None:
         """Values that come from the drive's state and motor, not from the data store."""
         if index == cia402.STATUSWORD:
@@ -860,6 +885,35 @@ class MotorNodes:
         if index == cia402.CONTROLWORD:
             return drv.cw
         return None
+
+    def _sampler(self, drv: _MotorNode, index: int, sub: int) -> Callable[[], int]:
+        """What drv.value(index, sub) returns, as one call with the lookups made once (16
+        TPDOs per SYNC). Bit for bit the values of _live: the same float operations, numpy's
+        rint and Python's round both round half to even (tests/test_can_inprocess.py)."""
+        m = self.motors
+        i = drv.wheel
+        u = self.units[drv.kind]
+        drive = drv.kind == "drive"
+        if index == cia402.STATUSWORD:
+            statusword = state_machine.statusword
+            return lambda: statusword(
+                drv.state, target_reached=drv.target_reached, internal_limit=drv.internal_limit
+            )
+        cpr = u.counts_per_rad
+        if index == cia402.POSITION_ACTUAL:
+            if drive:
+                return lambda: round(float(m.theta[i]) * cpr)
+            return lambda: round(float(m.delta[i]) * cpr)
+        if index == cia402.VELOCITY_ACTUAL:
+            if drive:
+                return lambda: round(float(m.w[i]) * cpr)
+            return lambda: round(float(m.delta_rate[i]) * cpr)
+        if index == cia402.TORQUE_ACTUAL and drive:
+            g, rated = u.gear_ratio, u.rated_torque_mnm
+            return lambda: min(
+                32767, max(-32768, round(float(m.torque[i]) * 1000.0 / g / rated * 1000.0))
+            )
+        return lambda: drv.value(index, sub)
 
     def _lost_sync(self) -> None:
         self._syncs_seen += 1
@@ -913,7 +967,7 @@ class MotorNodes:
                     if pdo.count < pdo.trans_type:
                         continue
                     pdo.count = 0
-                    values = [drv.value(idx, sub) for idx, sub, _ in pdo.entries]
+                    values = [sample() for sample in pdo.samplers]
                     out.append((pdo.cob_id, pdo.struct.pack(*values)))
         for cob, payload in out:  # send outside the lock: the supervisor may need it
             self.network.send_message(cob, payload)

@@ -281,3 +281,33 @@ def test_lockstep_sync_is_answered_in_the_masters_thread(interface: str) -> None
     assert len(answered) >= 20
     if interface == "virtual":
         assert threading.get_ident() not in answered
+
+
+def test_tpdo_samplers_give_what_the_object_dictionary_gives() -> None:
+    """The drives sample their TPDOs through one call per entry (firmware_sim/drives.py
+    _sampler): bit for bit what value() (the object dictionary's live values) gives, over
+    random motor states, halves (round half to even) and the torque clip included."""
+    cfg = config.load()
+    ch = _channel()
+    sim_bus = can.Bus(interface="inprocess", channel=ch)
+    nodes = MotorNodes(sim_bus, cfg, EDS)
+    rng = np.random.default_rng(7)
+    try:
+        m = nodes.motors
+        cpr = nodes.units["drive"].counts_per_rad
+        for trial in range(300):
+            for arr in (m.theta, m.delta, m.w, m.delta_rate):
+                arr[:] = rng.normal(0.0, 10.0 ** rng.integers(-3, 3), 4)
+            m.torque[:] = rng.normal(0.0, 10.0 ** rng.integers(-2, 4), 4)
+            if trial % 3 == 0:  # exact halves of a count
+                m.theta[:] = (np.arange(4) + 0.5) / cpr
+            checked = 0
+            for node in nodes.nodes:
+                for pdo in node.tpdos:
+                    for sample, (index, sub, _bits) in zip(pdo.samplers, pdo.entries, strict=True):
+                        got, want = sample(), node.value(index, sub)
+                        assert got == want and type(got) is int, (node.id, hex(index), got, want)
+                        checked += 1
+            assert checked >= 8 * 4
+    finally:
+        sim_bus.shutdown()
