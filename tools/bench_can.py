@@ -137,6 +137,35 @@ async def ours(cfg: config.Config, n: int, seconds: float, interface: str) -> di
     return out
 
 
+async def lockstep(cfg: config.Config, n: int, interface: str) -> dict[str, float]:
+    """The accelerated simulation's own CAN cycle: master and drives on simulated time
+    (sync_clock, as `rover-hil drive` in lockstep), the master's bus with its own frames (as
+    the run's can.log has them), set_targets + sync + wait_feedback per cycle. On the
+    `inprocess` interface the drives answer in the master's thread (no hand-off)."""
+    ch = uuid.uuid4().hex
+    sim_bus = can.Bus(interface=interface, channel=ch)
+    bus = can.Bus(interface=interface, channel=ch, receive_own_messages=True)
+    drives = MotorNodes(sim_bus, cfg, EDS, sync_clock=True)
+    drives.start()
+    mc = MotorController(cfg, bus, EDS, sync_clock=True)
+    await mc.start()
+    try:
+        steer, rate = np.radians([5.0, 5, -5, -5]), np.full(4, 1.0)
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(n):
+            mc.set_targets(steer, rate)
+            mc.sync()
+            await mc.wait_feedback(0.5)
+            mc.drain_events()
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    finally:
+        await mc.close()
+        drives.stop()
+        bus.shutdown()
+        sim_bus.shutdown()
+    return {"cycles_per_s": n / wall, "cpu_ms_per_cycle": cpu / n * 1e3}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=2000)
@@ -147,6 +176,7 @@ def main() -> int:
     interface = args.interface or cfg.bus.interface
     base = baseline(args.cycles, interface)
     res = asyncio.run(ours(cfg, args.cycles, args.seconds, interface))
+    ls = asyncio.run(lockstep(cfg, args.cycles, interface))
     b50 = statistics.median(base) * 1e3
     print(f"python-can interface {interface!r}")
     print(f"baseline bare python-can SYNC->1 reply round trip: p50 {b50:.3f} ms")
@@ -159,6 +189,11 @@ def main() -> int:
         f"({res['cycles_per_s'] / 50:.0f}x real time at 50 Hz), "
         f"CPU {res['cpu_ms_per_cycle_fast']:.3f} ms/cycle (master + 8 drives), "
         f"stale answers {res['stale_answers']:.0f}"
+    )
+    print(
+        f"lockstep on simulated time (as rover-hil drive): {ls['cycles_per_s']:.0f} cycles/s "
+        f"({ls['cycles_per_s'] / 50:.0f}x real time at 50 Hz), "
+        f"CPU {ls['cpu_ms_per_cycle']:.3f} ms/cycle (master + 8 drives, set_targets + sync)"
     )
     print(
         f"frames per SYNC cycle: {res['frames_per_cycle']:.2f} (SYNC + RPDOs + TPDOs + heartbeats)"
