@@ -19,7 +19,9 @@ quantised by the encoder.
 Lockstep: on every SYNC the drives actuate the RPDOs received since the previous SYNC, then
 call `on_sync` (the simulator advances the plant and the motors by one SYNC period), then
 sample and send their TPDOs. With no `on_sync` the drives step their own motors by one SYNC
-period (1 / control.loops.sensor_hz), so they also move standalone.
+period (1 / control.loops.sensor_hz), so they also move standalone. In lockstep on the
+in-process bus all of it runs in the thread that sent the SYNC (the master's), not in this
+bus's receive thread (drivers/can_bus.connect_network).
 """
 
 from __future__ import annotations
