@@ -311,3 +311,47 @@ def test_tpdo_samplers_give_what_the_object_dictionary_gives() -> None:
             assert checked >= 8 * 4
     finally:
         sim_bus.shutdown()
+
+
+def test_the_sim_profile_uses_it_and_virtual_still_names_the_builtin_simulator() -> None:
+    from rover_hil import backends
+
+    assert config.load(bus="sim").bus.interface == "inprocess"
+    for interface in ("inprocess", "virtual"):
+        cfg = config.load(bus="sim", overrides=[f"bus.interface={interface}"])
+        assert backends.is_builtin(cfg)
+        io = backends.rover_io(cfg)
+        assert io.lockstep and io.far_end["simulator"] == "builtin"
+    assert not backends.is_builtin(config.load(bus="vcan"))
+
+
+def test_on_pythons_virtual_bus_a_run_is_bit_for_bit_the_recorded_one(tmp_path: Path) -> None:
+    """The ideal reference was recorded on python-can's virtual bus (a receive thread per
+    bus); the sim profile's inprocess bus (dispatch in the sender's thread) reproduces it in
+    tests/test_ideal_reference.py. The other way round: on virtual a case still does."""
+    import contextlib
+    import importlib.util
+    import io
+    import json
+
+    from rover_hil.cli import main
+
+    root = Path(__file__).resolve().parent.parent
+    spec = importlib.util.spec_from_file_location(
+        "ideal_reference", root / "tools/ideal_reference.py"
+    )
+    ref = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ref)  # type: ignore[union-attr]
+    name = "none-10deg"
+    args = ref.CASES[name]
+    out = tmp_path / name
+    argv = ["--set", "bus.interface=virtual", "drive", "--out", str(out), "--json"]
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        code = main([*argv, *ref.COMMON, *args])
+    assert "interface: virtual," in (out / "config.yaml").read_text()  # the run's own config
+    summary = json.loads((out / "summary.json").read_text())
+    got = {"args": args, "exit_code": code, "figures": ref._figures(summary)}
+    for key, a in ref._series(out).items():
+        got[key] = {"shape": list(a.shape), "sha256": ref._digest(a), "samples": []}
+    want = json.loads(ref.GOLDEN.read_text())[name]
+    assert ref.compare(name, want, got) == []
