@@ -89,8 +89,8 @@ class SandTexture:
         self._noise: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
         self._tiles: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
         # Tiles are also made ahead of the view in a worker thread (prefetch): made on demand
-        # they stall the frame that first needs them (measured 100-220 ms for a column of
-        # tiles on a busy host), and in lockstep that stall holds up the whole simulator.
+        # they stall the frame that first needs them (docs/simulator.md, "Camera texture
+        # tiles"), and in lockstep that stall holds up the whole simulator.
         self._lock = threading.RLock()
         self._pool: ThreadPoolExecutor | None = None
         self._queued: set[tuple[int, int]] = set()
@@ -409,7 +409,10 @@ class CameraSim:
         vy_m_s: float = 0.0,
         yaw_rate_rad_s: float = 0.0,
     ) -> list[tuple[np.ndarray, float, int]]:
-        """Frames due up to time t_s. Velocities (vx, vy) are in the slope frame."""
+        """Frames due up to time t_s. Velocities (vx, vy) are in the slope frame.
+
+        The pose arguments are render()'s, velocities in the slope frame here (step turns
+        them into render's body frame per frame): alike signatures, two frames of reference."""
         out = []
         while self._next_k * self.period_s <= t_s + 1e-12:  # 1e-12: float slack on exact ticks
             tf = self._next_k * self.period_s
