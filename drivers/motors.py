@@ -20,8 +20,8 @@ errors and bus-off, boot-ups, state changes: MotorEvent objects for the safety s
 Threads: canopen's Notifier thread runs the frame callbacks; they only update small state
 under a lock and wake the event loop once per SYNC cycle. In lockstep on the in-process bus
 (drivers/can_inprocess.py) they run in the thread that sent the frame instead: the drives
-answer a SYNC, and these callbacks handle the answers, before sync() returns. Blocking SDO transfers run in
-worker threads (asyncio.to_thread), one per node in parallel.
+answer a SYNC, and these callbacks handle the answers, before sync() returns. Blocking SDO
+transfers run in worker threads (asyncio.to_thread), one per node in parallel.
 """
 
 from __future__ import annotations
