@@ -13,7 +13,9 @@ Frames shared between receivers must not change: a `SharedFrame` is a `can.Messa
 attributes cannot be set (AttributeError) and whose `data` is `bytes`, not `bytearray`
 (TypeError on item assignment). A receiver that wants to change a frame copies it first
 (`copy.copy(frame)` gives a plain, mutable `can.Message`). The sender's own Message is never
-kept, so it may reuse it after send().
+kept, so it may reuse it after send(). python-can states no contract here; its maintainers
+see a received Message as immutable (python-can PR #779), but code that receives, changes and
+resends one exists (issue #1736): on this bus it fails at once, with the remedy named.
 
 Semantics otherwise as `virtual`: every other bus on the channel receives each frame, in
 send order per sender, with `is_rx` True, `channel` the channel and `timestamp` the time of
