@@ -104,12 +104,20 @@ def connect_network(network, in_sender_thread: bool = False) -> bool:  # noqa: A
 
 
 def disconnect_network(network) -> None:  # noqa: ANN001
-    """Stop the network's Notifier (its listeners' stop()); frames queue on the bus again."""
+    """Stop the network's Notifier (its listeners' stop()); frames queue on the bus again.
+    On the in-process bus its thread is woken rather than left to finish its recv time-out."""
     bus = network.bus
-    if isinstance(bus, InProcessBus):
+    inprocess = isinstance(bus, InProcessBus)
+    if inprocess:
         bus.dispatch_in_sender(None)
     if network.notifier is not None:
-        network.notifier.stop(1.0)
+        if inprocess:
+            bus.interrupt_recv()
+        try:
+            network.notifier.stop(1.0)
+        finally:
+            if inprocess:
+                bus.resume_recv()
 
 
 class PeriodicTask:

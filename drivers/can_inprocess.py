@@ -30,6 +30,13 @@ a time, in queue order, under this bus's dispatch lock (as a Notifier thread wou
 lockstep simulation uses it: the master's SYNC is then answered, and the answers handled, in
 the master's own thread, with no thread hand-off (drivers/can_bus.connect_dispatching). A
 listener's exception goes to its `on_error` and the log, never to the sender.
+
+Stopping a Notifier without waiting out its receive time-out (`interrupt_recv()`, then
+`notifier.stop()`, then `resume_recv()`; drivers/can_bus.disconnect_network): a python-can
+Notifier thread checks for its stop only between two recv(timeout) calls, so its stop()
+waited up to one time-out (canopen's NOTIFIER_CYCLE, 0.05 s here) per bus, twice per drive
+(the master's and the simulated drives'). While interrupted, recv() returns None at once (a
+recv() already waiting is woken); frames stay queued for the next reader.
 """
 
 from __future__ import annotations
@@ -60,6 +67,12 @@ _set_is_fd = _set["is_fd"]
 _set_is_rx = _set["is_rx"]
 _set_bitrate_switch = _set["bitrate_switch"]
 _set_error_state_indicator = _set["error_state_indicator"]
+_WAKE = object()  # queued by interrupt_recv(): never a frame, never dispatched
+_INTERRUPTED_POLL_S = 0.0005  # recv() while interrupted: a short sleep, not a busy loop
+
+
+class _Interrupted(Exception):
+    """Raised out of _recv_internal to end BusABC.recv()'s wait loop early."""
 
 
 class SharedFrame(can.Message):
@@ -120,9 +133,10 @@ class InProcessBus(can.BusABC):
         self.receive_own_messages = receive_own_messages
         self.preserve_timestamps = preserve_timestamps
         self._can_protocol = can.CanProtocol.CAN_20
-        self._queue: queue.SimpleQueue[SharedFrame] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()  # SharedFrame or _WAKE
         self._open = True
-        self._closed = threading.Event()
+        self._wake = threading.Event()  # set: a held recv() returns (shutdown, interrupt)
+        self._interrupted = False
         # hold() / dispatch_in_sender(): recv() gets nothing; senders dispatch to _listeners
         self._held = False
         self._listeners: Sequence[Callable[[can.Message], object]] | None = None
@@ -130,16 +144,46 @@ class InProcessBus(can.BusABC):
         with _lock:
             _channels[channel] = (*_channels.get(channel, ()), self)
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """As BusABC.recv; also None at once while interrupt_recv() is in force."""
+        if self._interrupted:
+            time.sleep(_INTERRUPTED_POLL_S)
+            return None
+        try:
+            return super().recv(timeout)
+        except _Interrupted:
+            return None
+
     def _recv_internal(self, timeout: float | None) -> tuple[SharedFrame | None, bool]:
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
         if self._held:  # the senders dispatch this bus's frames
-            self._closed.wait(timeout)
+            self._wake.wait(timeout)
+            if self._interrupted:
+                raise _Interrupted
             return None, False
         try:
-            return self._queue.get(timeout=timeout), False
+            frame = self._queue.get(timeout=timeout)
         except queue.Empty:
             return None, False
+        if frame is _WAKE:
+            if self._interrupted:
+                raise _Interrupted
+            return None, False  # a wake-up left over from an earlier interrupt
+        return frame, False
+
+    def interrupt_recv(self) -> None:
+        """recv() returns None at once, also one already waiting, until resume_recv(): a
+        Notifier's stop() then ends its thread without waiting out the receive time-out."""
+        self._interrupted = True
+        self._wake.set()
+        self._queue.put(_WAKE)
+
+    def resume_recv(self) -> None:
+        """recv() waits for frames again (after interrupt_recv())."""
+        self._interrupted = False
+        if self._open:
+            self._wake.clear()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if not self._open:
@@ -169,6 +213,8 @@ class InProcessBus(can.BusABC):
                     frame = self._queue.get_nowait()
                 except queue.Empty:
                     return
+                if frame is _WAKE:
+                    continue
                 for listener in listeners:
                     try:
                         # a Listener's own method: Listener.__call__ is one more Python call
@@ -200,7 +246,7 @@ class InProcessBus(can.BusABC):
             return
         self._open = False
         self._listeners = None
-        self._closed.set()
+        self._wake.set()
         with _lock:
             rest = tuple(b for b in _channels.get(self.channel_id, ()) if b is not self)
             if rest:

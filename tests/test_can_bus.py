@@ -8,8 +8,14 @@ import uuid
 
 import can
 import canopen
+import pytest
 
-from drivers.can_bus import PeriodicFrames, gate_canopen
+from drivers.can_bus import (
+    PeriodicFrames,
+    connect_network,
+    disconnect_network,
+    gate_canopen,
+)
 
 
 class _Sent:
@@ -164,3 +170,32 @@ def test_the_gate_lets_only_classic_11_bit_data_frames_reach_canopen() -> None:
         (False, True, False),
         (False, False, True),
     ]
+
+
+@pytest.mark.parametrize("in_sender_thread", [False, True])
+def test_disconnect_wakes_the_notifier_instead_of_waiting_out_its_recv_timeout(
+    in_sender_thread: bool,
+) -> None:
+    """On the in-process bus, disconnect_network ends the Notifier's thread at once: with a
+    30 s receive time-out the old stop (join for at most 1 s) left it alive, waiting. A frame
+    sent after the stop stays queued for the next reader, and recv() waits again."""
+    bus = can.Bus(interface="inprocess", channel=f"wake-{uuid.uuid4().hex}")
+    other = can.Bus(interface="inprocess", channel=bus.channel_id)
+    try:
+        net = canopen.Network(bus)
+        net.NOTIFIER_CYCLE = 30.0
+        before = set(threading.enumerate())
+        connect_network(net, in_sender_thread=in_sender_thread)
+        (reader,) = set(threading.enumerate()) - before
+        time.sleep(0.05)  # the thread is in its recv() wait
+        t0 = time.monotonic()
+        disconnect_network(net)
+        took = time.monotonic() - t0
+        assert not reader.is_alive() and took < 0.9, took
+        other.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+        assert bus.recv(1.0).data == b"\x01"  # queued, not lost nor a wake-up marker
+        t0 = time.monotonic()
+        assert bus.recv(0.1) is None and time.monotonic() - t0 >= 0.09  # waits again
+    finally:
+        other.shutdown()
+        bus.shutdown()
