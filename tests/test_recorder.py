@@ -379,3 +379,41 @@ def test_encode_takes_numpy_int_keys_and_non_finite() -> None:
         "c": [7, None],
         "d": [1.0, None],
     }
+
+
+def test_descriptors_are_built_at_open_not_at_the_loops_first_message(tmp_path: Path) -> None:
+    """The first protobuf descriptor (protobuf's import and pool: up to ~100 ms in a fresh
+    process) is built when the recorder opens: the loops' first /log line and pose reuse it."""
+    from rover_hil.telemetry import encoding, topics
+
+    encoding._descriptor.cache_clear()
+    rec = RunRecorder(tmp_path / "run", deferred_clock=True)
+    built = encoding._descriptor.cache_info()
+    assert built.currsize >= 5  # Log, PoseInFrame, FrameTransform, SceneUpdate, CompressedImage
+    rec.start_clock(time.time_ns(), "wall")
+    rec.log(topics.EVENTS, 0.0, topics.SupervisorEvent("state", None, "started"))
+    rec.log_pose("/rover/pose", 0.02, 0.0, 0.0, 0.0)
+    assert encoding._descriptor.cache_info().misses == built.misses  # nothing built since
+    rec.close()
+    run = read_run(tmp_path / "run")
+    assert [len(run.topics[t].messages) for t in ("/log", "/rover/pose")] == [1, 1]
+
+
+def test_close_wakes_the_writer_instead_of_waiting_out_its_drain_interval(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """close() sets an Event the writer waits on: with a 30 s drain interval it still returns
+    at once, every message written (a close that slept out the interval would take 30 s)."""
+    from rover_hil.telemetry import recorder
+
+    monkeypatch.setattr(recorder, "DRAIN_INTERVAL_S", 30.0)
+    rec = RunRecorder(tmp_path / "run", flush_interval_s=60.0)
+    time.sleep(0.05)  # the writer is in its wait
+    for i in range(100):
+        rec.log("/my/debug", 0.01 * i, {"k": i})
+    t0 = time.monotonic()
+    rec.close()
+    assert time.monotonic() - t0 < 5.0 and rec.error is None
+    assert [m["k"] for m in read_run(tmp_path / "run").topics["/my/debug"].messages] == list(
+        range(100)
+    )

@@ -32,7 +32,7 @@ import json
 import math
 import types
 import typing
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any, NamedTuple
 
 import foxglove.messages as fm
@@ -305,6 +305,15 @@ def _descriptor(schema_name: str) -> Any:
         raise KeyError(schema_name)
     sc = cls.get_schema()
     return message_descriptor(sc.name, bytes(sc.data))
+
+
+def prepare_native(schema_names: Iterable[str | None]) -> None:
+    """Build the protobuf descriptors of the Foxglove schemas among `schema_names` now. The
+    first one imports protobuf and fills its pool (18 ms here warm, ~100 ms in a fresh
+    process under load): a recorder does it when it opens, not at the loops' first message."""
+    for name in schema_names:
+        if native_class(name) is not None:
+            _descriptor(name)
 
 
 def native(schema_name: str, payload: Any) -> bytes:

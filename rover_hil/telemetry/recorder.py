@@ -189,6 +189,8 @@ class RunRecorder:
         self._held: list[tuple[Callable[..., Any], tuple[Any, ...]]] = []
         self._held_lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        # before the loops start: their first message would pay for the first descriptor
+        encoding.prepare_native(t.schema for t in topics.TOPICS.values())
         if self.run_dir is not None:
             self._open_files(opener or _default_opener, chunk_size_bytes, can_channel)
             self._thread = threading.Thread(target=self._run, name="telemetry-writer", daemon=True)
