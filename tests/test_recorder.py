@@ -18,6 +18,7 @@ import can
 import cv2
 import numpy as np
 import pytest
+import yaml
 from mcap.reader import make_reader
 
 from rover_hil.telemetry import RunRecorder, read_can_log, read_run
@@ -193,6 +194,10 @@ def test_config_and_summary_files(tmp_path: Path, config_dir: Path) -> None:
     rec.close()
     run = read_run(tmp_path / "run")
     assert run.config == cfg.to_dict()
+    # libyaml writes it: the very text of PyYAML's own safe_dump, layout included
+    assert (tmp_path / "run" / "config.yaml").read_text() == yaml.safe_dump(
+        cfg.to_dict(), sort_keys=False, default_flow_style=None
+    )
     assert run.summary == {"dropped": 0, "lateral_error_m": 0.01, "x": None}
     assert not list((tmp_path / "run").glob(".*.tmp"))
 
