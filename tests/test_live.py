@@ -429,3 +429,21 @@ def test_bench_live_streams_targets_feedback_and_results(tmp_path: Path) -> None
     assert "test: node 1 velocity ramp: pass" in lines, lines
     assert "test: heartbeat recovery: pass" in lines, lines
     assert viewer.of("/wheels/targets")
+
+
+def test_close_wakes_the_live_thread_after_what_is_queued_is_sent(monkeypatch) -> None:
+    """close() queues a wake-up behind what is queued: with a 30 s poll the thread still
+    sends everything queued and ends at once (the old close waited out the poll)."""
+    from rover_hil.telemetry import live as live_mod
+
+    monkeypatch.setattr(live_mod, "_POLL_S", 30.0)
+    live = LiveServer("127.0.0.1", 0)
+    rec = RunRecorder(None, live=live)
+    time.sleep(0.05)  # the thread is in its wait
+    for i in range(50):
+        rec.log_pose("/rover/pose", 0.02 * i, float(i), 0.0, 0.0)
+    t0 = time.monotonic()
+    rec.close()
+    assert time.monotonic() - t0 < 5.0 and not live._thread.is_alive()
+    stats = live.stats()
+    assert stats["offered"] == 50 and stats["sent"] == 50 and stats["error"] is None

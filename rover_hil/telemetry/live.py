@@ -41,6 +41,9 @@ from foxglove.websocket import Capability
 from rover_hil.errors import UsageError
 from rover_hil.telemetry import encoding, topics
 
+_WAKE = ("wake",)  # queued by close(): the thread ends without waiting out its poll
+_POLL_S = 0.05  # the thread's wait for an item, then it checks for close()
+
 log = logging.getLogger(__name__)
 
 LATCHED = (topics.PATH.name, topics.FAULTS.name)  # logged once: re-sent to new subscribers
@@ -161,6 +164,10 @@ class LiveServer:
             return
         self._closed = True
         self._stop.set()
+        try:  # wakes the thread once it has sent what is queued (a full queue: its poll)
+            self._q.put_nowait(_WAKE)
+        except queue.Full:
+            pass
         if self._thread is not threading.current_thread():
             self._thread.join(timeout_s)
         try:
@@ -184,9 +191,11 @@ class LiveServer:
         try:
             while True:
                 try:
-                    item = self._q.get(timeout=0.05)
+                    item = self._q.get(timeout=_POLL_S)
                 except queue.Empty:
-                    if self._stop.is_set():
+                    item = _WAKE
+                if item is _WAKE:
+                    if self._stop.is_set() and self._q.empty():
                         return
                     continue
                 self._handle(item)
