@@ -310,8 +310,16 @@ class _MotorNode:
                 self._load_comm()
             elif 0x1400 <= index <= 0x1BFF:
                 self._check_pdo_write(index, subindex, data)
+                # Only valid PDOs are live (rebuild_pdos skips the others): a write to an
+                # invalid PDO's records other than its COB-ID changes none of them. The master
+                # maps each PDO while it is invalid: 2 of its ~8 writes rebuild.
+                comm = index & ~0x200  # 0x16xx -> 0x14xx, 0x1Axx -> 0x18xx
+                live = (index == comm and subindex == 1) or not (
+                    self._get_int(comm, 1) & cia402.PDO_NOT_VALID
+                )
                 self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
-                self.rebuild_pdos()
+                if live:
+                    self.rebuild_pdos()
             elif index in (cia402.TARGET_VELOCITY, cia402.TARGET_POSITION):
                 # every SYNC's RPDO: the target alone (the other parameters are unchanged)
                 self.node.data_store.setdefault(index, {})[subindex] = bytes(data)

@@ -355,3 +355,60 @@ def test_on_pythons_virtual_bus_a_run_is_bit_for_bit_the_recorded_one(tmp_path: 
         got[key] = {"shape": list(a.shape), "sha256": ref._digest(a), "samples": []}
     want = json.loads(ref.GOLDEN.read_text())[name]
     assert ref.compare(name, want, got) == []
+
+
+def test_lockstep_bring_up_leaves_the_drives_as_a_full_pdo_rebuild_would() -> None:
+    """Lockstep on this bus, the master brings the nodes up one by one in one thread, and a
+    drive rebuilds its live PDOs only on writes that can change them (a COB-ID, or a record
+    of a valid PDO): every drive ends OPERATION ENABLED with exactly the PDOs a rebuild from
+    its object dictionary gives, after far fewer rebuilds than PDO writes."""
+    cfg = config.load()
+    ch = _channel()
+    sim_bus = can.Bus(interface="inprocess", channel=ch)
+    bus = can.Bus(interface="inprocess", channel=ch, receive_own_messages=True)
+    drives = MotorNodes(sim_bus, cfg, EDS, sync_clock=True)
+    rebuilds = {"n": 0}
+    for drv in drives.nodes:
+        rebuild = drv.rebuild_pdos
+
+        def counted(rebuild=rebuild) -> None:
+            rebuilds["n"] += 1
+            rebuild()
+
+        drv.rebuild_pdos = counted
+    drives.start()
+    mc = MotorController(cfg, bus, EDS, sync_clock=True)
+    pdo_writes = []
+
+    class PdoWrites(can.Listener):  # SDO download requests to 0x1400-0x1BFF
+        def on_message_received(self, m: can.Message) -> None:
+            if 0x601 <= m.arbitration_id <= 0x608 and m.data[0] >> 5 == 1:
+                if 0x1400 <= struct.unpack_from("<H", m.data, 1)[0] <= 0x1BFF:
+                    pdo_writes.append(m)
+
+    mc.add_listener(PdoWrites())
+
+    def layout(drv) -> tuple:
+        tx = [(p.cob_id, p.trans_type, tuple(p.entries)) for p in drv.tpdos]
+        rx = sorted((k, p.trans_type, tuple(p.entries)) for k, p in drv.rpdos.items())
+        return tx, rx
+
+    async def main() -> None:
+        try:
+            await mc.start()
+            assert all(drives.state(n) is cia402.State.OPERATION_ENABLED for n in range(1, 9))
+        finally:
+            await mc.close()
+
+    try:
+        asyncio.run(main())
+        for drv in drives.nodes:
+            kept = layout(drv)
+            assert kept[0] and kept[1]
+            type(drv).rebuild_pdos(drv)
+            assert layout(drv) == kept, drv.id
+    finally:
+        drives.stop()
+        bus.shutdown()
+        sim_bus.shutdown()
+    assert len(pdo_writes) > 100 and rebuilds["n"] < len(pdo_writes) / 2
