@@ -262,6 +262,7 @@ class MotorController:
         self._hb_task = None  # the heartbeat's task (PeriodicFrames.add)
         self._watchdog: asyncio.Task | None = None
         self._connected = False
+        self._in_sender = False  # frames dispatched in the sending thread (connect_network)
         self._extra_listeners: list[can.Listener] = []
         self.frame_errors: dict[str, int] = {}  # malformed / unexpected frames by kind
         self._malformed_seen: set[tuple[str, int]] = set()
@@ -296,7 +297,15 @@ class MotorController:
             self._hb_task = self._beats.add(
                 cia402.HEARTBEAT_BASE + d.master_node_id, b"\x05", d.master_heartbeat_ms / 1000.0
             )
-        await asyncio.gather(*(self._bring_up(n) for n in self.nodes.values()))
+        if self._in_sender:
+            # Each SDO is answered in the requesting thread: no bus wait to overlap, and eight
+            # threads would only contend for the bus's dispatch lock (half the bring-up's CPU
+            # and wall, docs/PERFORMANCE.md "Start-up and shut-down waits"). Node by node, in
+            # drives.yaml order; the first failure ends the bring-up.
+            for n in self.nodes.values():
+                await self._bring_up(n)
+        else:
+            await asyncio.gather(*(self._bring_up(n) for n in self.nodes.values()))
         if not self._sync_clock:  # on simulated time sync() and drain_events() check
             self._watchdog = asyncio.get_running_loop().create_task(self._watch())
 
@@ -853,7 +862,7 @@ class MotorController:
             return
         # Lockstep on the in-process bus: the drives' answers are handled in the thread that
         # sent the SYNC (theirs is the same one), no hand-off to a receive thread.
-        connect_network(self.network, in_sender_thread=self._sync_clock)
+        self._in_sender = connect_network(self.network, in_sender_thread=self._sync_clock)
         self.network.notifier.add_listener(_ErrorListener(self))
         for listener in self._extra_listeners:
             self.network.notifier.add_listener(listener)
