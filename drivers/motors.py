@@ -301,9 +301,9 @@ class MotorController:
             # Each SDO is answered in the requesting thread: no bus wait to overlap, and eight
             # threads would only contend for the bus's dispatch lock (half the bring-up's CPU
             # and wall, docs/PERFORMANCE.md "Start-up and shut-down waits"). Node by node, in
-            # drives.yaml order; the first failure ends the bring-up.
-            for n in self.nodes.values():
-                await self._bring_up(n)
+            # drives.yaml order, in one worker thread (a thread hop per step cost more than the
+            # steps under load); the first failure ends the bring-up.
+            await asyncio.to_thread(self._bring_up_in_turn)
         else:
             await asyncio.gather(*(self._bring_up(n) for n in self.nodes.values()))
         if not self._sync_clock:  # on simulated time sync() and drain_events() check
@@ -313,6 +313,16 @@ class MotorController:
         await asyncio.to_thread(self._configure, n)
         n.remote.nmt.send_command(0x01)  # NMT start
         await asyncio.to_thread(self._enable, n)
+        self._activated(n)
+
+    def _bring_up_in_turn(self) -> None:
+        for n in self.nodes.values():
+            self._configure(n)
+            n.remote.nmt.send_command(0x01)  # NMT start
+            self._enable(n)
+            self._activated(n)
+
+    def _activated(self, n: _Node) -> None:
         with self._lock:
             n.booted = False
             n.active = True
