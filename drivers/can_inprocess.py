@@ -46,6 +46,9 @@ from can.typechecking import Channel
 
 log = logging.getLogger(__name__)
 
+# Message's slot setters, bound once per field: SharedFrame refuses __setattr__, so
+# shared_frame() fills it through these (the alike lines below are one per field, named so
+# that a frame costs no dict lookups).
 _FIELDS = can.Message.__slots__[1:]  # all but __weakref__
 _set = {name: getattr(can.Message, name).__set__ for name in _FIELDS}
 _set_timestamp = _set["timestamp"]

@@ -179,6 +179,8 @@ class _FixedFrameDecoder:
         """Bytes held back as the possible start of a frame not yet complete."""
         return len(self._buf)
 
+    # Each decoder's stats() lists the counters it keeps (the gyro's adds its sequence
+    # counters to these): alike in shape, not the same counters.
     def stats(self) -> dict[str, int]:
         return {
             "bytes": self.bytes,

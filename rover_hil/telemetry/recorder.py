@@ -348,22 +348,28 @@ class RunRecorder:
             return None
         return name
 
+    def _log_native(
+        self, topic: str, t_s: float, schema_name: str, encode: Callable[..., bytes], *args: Any
+    ) -> None:
+        """One message of a Foxglove-native helper: `encode(t_ns, *args)` on `topic`."""
+        name = self._native_topic(topic, schema_name)
+        t_ns = self._t_ns(t_s, str(topic)) if name is not None else None
+        if t_ns is None:
+            return
+        try:
+            data = encode(t_ns, *args)
+        except (TypeError, ValueError, OverflowError) as e:
+            self._reject(f"{name}: {e}")
+            return
+        self._put(("msg", name, schema_name, t_ns, data))
+
     def log_pose(
         self, topic: str, t_s: float, x: float, y: float, yaw: float, frame_id: str = "slope"
     ) -> None:
         """A planar pose [m, m, rad] as foxglove.PoseInFrame."""
         if self.origin_ns is None and self._hold(self.log_pose, topic, t_s, x, y, yaw, frame_id):
             return
-        name = self._native_topic(topic, "foxglove.PoseInFrame")
-        t_ns = self._t_ns(t_s, str(topic)) if name is not None else None
-        if t_ns is None:
-            return
-        try:
-            data = encoding.pose(t_ns, x, y, yaw, frame_id)
-        except (TypeError, ValueError, OverflowError) as e:
-            self._reject(f"{name}: {e}")
-            return
-        self._put(("msg", name, "foxglove.PoseInFrame", t_ns, data))
+        self._log_native(topic, t_s, "foxglove.PoseInFrame", encoding.pose, x, y, yaw, frame_id)
 
     def log_transform(
         self,
@@ -380,16 +386,10 @@ class RunRecorder:
             self.log_transform, topic, t_s, x, y, yaw, parent_frame_id, child_frame_id
         ):
             return
-        name = self._native_topic(topic, "foxglove.FrameTransform")
-        t_ns = self._t_ns(t_s, str(topic)) if name is not None else None
-        if t_ns is None:
-            return
-        try:
-            data = encoding.transform(t_ns, x, y, yaw, parent_frame_id, child_frame_id)
-        except (TypeError, ValueError, OverflowError) as e:
-            self._reject(f"{name}: {e}")
-            return
-        self._put(("msg", name, "foxglove.FrameTransform", t_ns, data))
+        self._log_native(
+            topic, t_s, "foxglove.FrameTransform", encoding.transform,
+            x, y, yaw, parent_frame_id, child_frame_id,
+        )  # fmt: skip
 
     def log_path(
         self,
