@@ -67,9 +67,9 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-# orjson: about 20x faster than json.dumps on our payloads (13 -> 0.5 us for the wheel
-# feedback), and a drive logs a dozen per 50 Hz cycle. NaN and inf already come out as null;
-# int keys become strings as with json.
+# orjson: far cheaper than json.dumps on our payloads (docs/PERFORMANCE.md, change 6), and a
+# drive logs a dozen per 50 Hz cycle. NaN and inf already come out as null; int keys become
+# strings as with json.
 _ORJSON_OPTS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 
 
@@ -215,8 +215,8 @@ def _yaw(yaw: float) -> Any:
 
 
 # The hot paths (the bridge logs a pose, the truth and the transform every cycle) build the
-# SDK's messages directly, without the payload dataclass in between: 2.5 us for a pose
-# against 10 us for the dataclass plus orjson before (tools/bench_telemetry.py).
+# SDK's messages directly, without the payload dataclass in between (about a third of the cost:
+# docs/PERFORMANCE.md, change 11; tools/bench_telemetry.py).
 def pose(t_ns: int, x: float, y: float, yaw: float, frame_id: str = "slope") -> bytes:
     """foxglove.PoseInFrame of a planar pose [m, m, rad] (the same as topics.planar_pose)."""
     return fm.PoseInFrame(
