@@ -299,10 +299,10 @@ class MotorController:
             )
         if self._in_sender:
             # Each SDO is answered in the requesting thread: no bus wait to overlap, and eight
-            # threads would only contend for the bus's dispatch lock (half the bring-up's CPU
-            # and wall, docs/PERFORMANCE.md "Start-up and shut-down waits"). Node by node, in
-            # drives.yaml order, in one worker thread (a thread hop per step cost more than the
-            # steps under load); the first failure ends the bring-up.
+            # threads would only contend for the bus's dispatch lock; a thread hop per step
+            # cost more than the steps under load (docs/PERFORMANCE.md, "Start-up and
+            # shut-down waits"). Node by node in drives.yaml order, in one worker thread;
+            # the first failure ends the bring-up.
             await asyncio.to_thread(self._bring_up_in_turn)
         else:
             await asyncio.gather(*(self._bring_up(n) for n in self.nodes.values()))

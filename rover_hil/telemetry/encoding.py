@@ -309,8 +309,8 @@ def _descriptor(schema_name: str) -> Any:
 
 def prepare_native(schema_names: Iterable[str | None]) -> None:
     """Build the protobuf descriptors of the Foxglove schemas among `schema_names` now. The
-    first one imports protobuf and fills its pool (18 ms here warm, ~100 ms in a fresh
-    process under load): a recorder does it when it opens, not at the loops' first message."""
+    first one imports protobuf and fills its pool (docs/PERFORMANCE.md, "Start-up and
+    shut-down waits"): a recorder does it when it opens, not at the loops' first message."""
     for name in schema_names:
         if native_class(name) is not None:
             _descriptor(name)

@@ -450,7 +450,7 @@ class RunRecorder:
         """config.yaml, the fully resolved configuration; raises OSError (call before the run)."""
         if self.run_dir is None:
             return
-        # libyaml's emitter: the same text as yaml.safe_dump's, in a fifth of its time
+        # libyaml's emitter: the same text as yaml.safe_dump's, for a fraction of its CPU
         text = yaml.dump(resolved, Dumper=_DUMPER, sort_keys=False, default_flow_style=None)
         _atomic_write(self.run_dir / CONFIG_NAME, text.encode())
 
