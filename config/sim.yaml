@@ -15,6 +15,7 @@ plant:
 seed: 0
 sensors:                # emulated serial sensors (firmware_sim/serial_sensors.py)
   serial_pace_quantum_s: 0.001  # real time: bytes leave at the baud rate, in bursts at most this far apart (a USB adapter's)
+  serial_line: inprocess        # built-in simulator's lines: inprocess (inprocess://, a chunk per write) or loop (pyserial loop://, a queue per byte)
   gyro:                 # vibrating-structure yaw gyro, ADXRS450-class figures
     bias_deg_s: 0.05                        # turn-on bias of this unit [deg/s]
     bias_drift_deg_s_per_sqrt_s: 0.002      # bias random walk [deg/s per sqrt(s)]

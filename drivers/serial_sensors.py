@@ -24,6 +24,7 @@ from typing import Any, Generic, TypeVar
 
 import serial
 
+import drivers.serial_urls  # noqa: F401  (pyserial opens inprocess:// URLs through it)
 from drivers.serial_frames import (
     BITS_PER_BYTE,
     Decoder,

@@ -1,6 +1,6 @@
 """The far end of the two serial lines: an emulated yaw gyro, an emulated dual-axis
-inclinometer, and the link that carries their bytes (a real kernel pty, or pyserial's
-in-process `loop://` port for fast tests).
+inclinometer, and the link that carries their bytes (a real kernel pty, an in-process
+`inprocess://` line (drivers/serial_urls/protocol_inprocess.py), or pyserial's `loop://`).
 
 Emulators only make bytes from the simulated truth at a given simulated time; they hold
 no clock, so the same code serves real time and accelerated lockstep. Pacing at the baud's
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import itertools
 import math
 import os
 import queue
@@ -29,6 +30,7 @@ from drivers.serial_frames import (
     encode_gyro,
     encode_inclinometer,
 )
+from drivers.serial_urls import protocol_inprocess  # noqa: F401  (registers inprocess://)
 from rover_hil.config import Config
 
 
@@ -177,15 +179,23 @@ class FieldInclinometerEmulator(InclinometerEmulator):
         )
 
 
+_line_numbers = itertools.count(1)  # inprocess:// line names unique within the process
+
+
 class SerialLink:
     """The simulator's end of one serial line.
 
     mode="pty": a kernel pty pair in raw mode; the bridge opens `path` (= `bridge_end`) with
-    pyserial. mode="inprocess" (alias "loop"): a pyserial `loop://` port; the bridge reads
-    the very object `bridge_end` (`path` is None). With pace=True, bytes leave at baud / 10 bytes per second (8N1) from a
-    writer thread, as on a real UART (a pty delivers instantly otherwise); write() never
-    blocks the caller. If the reader is not draining and the kernel or loop buffer is
-    full, bytes are dropped and counted in `overrun_bytes`, like a UART overrun.
+    pyserial. mode="inprocess": an `inprocess://` line (one chunk per write, no per-byte
+    queue); the simulator holds its device end and the bridge opens the URL `bridge_end`
+    (= `path`) as it would a device path. mode="loop": pyserial's `loop://` port (a queue
+    put and get per byte; the built-in simulator's line before `inprocess`, kept for
+    comparison: config sim.sensors.serial_line); the bridge reads the very object
+    `bridge_end` (`path` is None). With pace=True, bytes leave at baud / 10 bytes per
+    second (8N1) from a writer thread, as on a real UART (a pty delivers instantly
+    otherwise); write() never blocks the caller. If the reader is not draining and the
+    kernel or line buffer is full, bytes are dropped and counted in `overrun_bytes`, like a
+    UART overrun.
 
     Faults: set_dropout(True) silences the device (its writes are dropped);
     inject_garbage(n, rng) sends n random bytes now; set_garbage(n, rng) prefixes n random
@@ -209,7 +219,7 @@ class SerialLink:
         # a USB serial adapter delivers them; 0: each byte on its own.
         self.quantum_s = quantum_s
         self.name = name
-        kind = "loop" if mode == "inprocess" else mode
+        kind = mode
         self.kind = kind
         self.baud = baud
         self.pace = pace
@@ -231,11 +241,17 @@ class SerialLink:
             fcntl.fcntl(self._master, fcntl.F_SETFL, flags | os.O_NONBLOCK)
             self.path = os.ttyname(self._slave)
             self.bridge_end: str | serial.SerialBase = self.path
+        elif kind == "inprocess":
+            self.path = f"inprocess://sim{next(_line_numbers)}-{name}"
+            self._device = serial.serial_for_url(f"{self.path}?end=device", baudrate=baud)
+            self.bridge_end = self.path
         elif kind == "loop":
             self._loop = serial.serial_for_url("loop://", baudrate=baud, timeout=0.05)
             self.bridge_end = self._loop
         else:
-            raise ValueError(f"{name}: link mode must be 'pty' or 'inprocess' (got {mode!r})")
+            raise ValueError(
+                f"{name}: link mode must be 'pty', 'inprocess' or 'loop' (got {mode!r})"
+            )
         # (time written, bytes): the line is busy from then on, however late the pacer runs.
         self._queue: queue.SimpleQueue[tuple[float, bytes] | None] = queue.SimpleQueue()
         self._pacer: threading.Thread | None = None
@@ -300,6 +316,10 @@ class SerialLink:
                         raise
                     self.bytes_written += n
                     view = view[n:]
+            elif self.kind == "inprocess":
+                n = self._device.write(data)  # takes what fits in the bridge's buffer
+                self.bytes_written += n
+                self.overrun_bytes += len(data) - n
             else:
                 room = self._loop.buffer_size - self._loop.in_waiting
                 if len(data) > room:
@@ -346,6 +366,8 @@ class SerialLink:
             if self.kind == "pty":
                 os.close(self._master)
                 os.close(self._slave)
+            elif self.kind == "inprocess":
+                self._device.close()
             else:
                 self._loop.close()
 

@@ -68,7 +68,7 @@ class SimRig:
         slope_rad: float,
         seed: int = 0,
         faults: list[FaultSpec] = (),  # type: ignore[assignment]
-        serial_mode: str = "inprocess",  # "inprocess" | "pty"
+        serial_mode: str = "inprocess",  # "inprocess" | "loop" | "pty"
         pace_serial: bool = False,
         camera_sinks: list[Any] = (),  # type: ignore[assignment]  # callables (image, t_s, seq)
         # Lockstep (the bridge on simulated time): called with (SYNC number, frames sent,
@@ -278,8 +278,9 @@ class SimRig:
 
 
 def create_in_process(cfg: Config, bus: can.BusABC, **kw: Any) -> SimRig:
-    """The `rover_hil.simulators:builtin` entry point: a SimRig with in-process serial lines."""
-    return SimRig(cfg, bus, serial_mode="inprocess", **kw)
+    """The `rover_hil.simulators:builtin` entry point: a SimRig with in-process serial lines
+    (config sim.sensors.serial_line)."""
+    return SimRig(cfg, bus, serial_mode=cfg.sim.sensors.serial_line, **kw)
 
 
 @dataclass

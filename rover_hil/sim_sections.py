@@ -52,6 +52,9 @@ class SimSensors:
     inclinometer: InclinometerModel
     # Paced serial bytes (real-time runs) leave in bursts at most this far apart [s].
     serial_pace_quantum_s: float = num(0.001, ge=0, le=1.0)
+    # The built-in simulator's lines: "inprocess" (inprocess://, a chunk per write) or
+    # "loop" (pyserial's loop://, a queue put and get per byte; kept to compare against).
+    serial_line: Literal["inprocess", "loop"] = "inprocess"
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,6 @@
 """Serial sensor readers (drivers/serial_sensors.py) against the emulated devices of
-firmware_sim/serial_sensors.py over real kernel ptys (and once over pyserial's loop://)."""
+firmware_sim/serial_sensors.py over real kernel ptys (and over the in-process lines:
+inprocess://, pyserial's loop://)."""
 
 from __future__ import annotations
 
@@ -221,12 +222,13 @@ def test_missing_port_is_a_one_line_config_error() -> None:
         open_gyro("/dev/nonexistent-tty", 115200)
 
 
-def test_in_process_loop_link(cfg) -> None:
+@pytest.mark.parametrize("mode", ["inprocess", "loop"])
+def test_in_process_links(cfg, mode) -> None:
     emu = InclinometerEmulator(cfg, np.random.default_rng(4))
     baud = cfg.sensors.inclinometer.baud
 
     async def run() -> None:
-        with SerialLink("inprocess", baud=baud, name="inclinometer") as link:
+        with SerialLink(mode, baud=baud, name="inclinometer") as link:
             sensor = open_inclinometer(link.bridge_end, baud)
             try:
                 got = await _stream(

@@ -14,7 +14,11 @@ Without the camera the estimator has no VO and the supervisor's VO dropout limit
 the run after 2 s (`vo_lost`), so the camera-less run lifts that limit
 (`--set control.safety.vo_max_dropout_s=...`) and runs for a fixed rover time.
 
-Usage: .venv/bin/python tools/bench_sim.py [--duration S] [--full] [--quick]
+A/B (`--ab KEY=VALUE`, repeatable): every run is made twice, interleaved, first with those
+config overrides (A: e.g. the former implementation) and then without (B: today's), and each
+B's real-time factor is printed as a ratio to its A of the same invocation.
+
+Usage: .venv/bin/python tools/bench_sim.py [--duration S] [--full] [--quick] [--ab KEY=VALUE]
 """
 
 from __future__ import annotations
@@ -72,16 +76,29 @@ def main() -> int:
     )
     ap.add_argument("--quick", action="store_true", help="10 s runs, no full drive")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
+    ap.add_argument(
+        "--ab",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="also run every case with this config override first (A), and compare",
+    )
     args = ap.parse_args()
     dur = 10.0 if args.quick else args.duration
     tmp = Path(tempfile.mkdtemp(prefix="bench_sim-"))
     floor_wall, floor_rss, _ = run_child([sys.executable, "-c", IMPORT_FLOOR])
-    runs = {
-        "with VO": drive(tmp / "vo", ["--duration", f"{dur:g}"]),
-        "no camera": drive(tmp / "nocam", ["--no-camera", "--duration", f"{dur:g}"], NO_VO_LIMIT),
+    cases = {
+        "with VO": (["--duration", f"{dur:g}"], []),
+        "no camera": (["--no-camera", "--duration", f"{dur:g}"], NO_VO_LIMIT),
     }
     if args.full and not args.quick:
-        runs["with VO, to path end"] = drive(tmp / "full", [])
+        cases["with VO, to path end"] = ([], [])
+    ab = [x for kv in args.ab for x in ("--set", kv)]
+    runs, a_runs = {}, {}
+    for i, (name, (extra, sets)) in enumerate(cases.items()):
+        if ab:
+            a_runs[name] = drive(tmp / f"a{i}", extra, [*ab, *sets])
+        runs[name] = drive(tmp / f"b{i}", extra, sets)
     print(f"accelerated simulation (lockstep), rover-hil drive --path straight; runs in {tmp}")
     fig = {}
     for name, r in runs.items():
@@ -93,6 +110,15 @@ def main() -> int:
             f"({r['rover_s']:.1f} s rover in {r['wall_s']:.2f} s wall), ratio to goal "
             f"{goal:g}x: {rtf / goal:5.2f}  [{'ok' if rtf >= goal else 'MISSED'}]  "
             f"exit {r['exit']}, sensor cycle p50 {r['exec_p50_ms']:.2f} ms"
+        )
+    for name, a in a_runs.items():
+        rtf_a = a["rover_s"] / a["wall_s"]
+        rtf_b = fig[name]["rtf"]
+        fig[name]["ab"] = {**a, "rtf": rtf_a, "sets": args.ab}
+        print(
+            f"A/B {name:22s}: baseline A ({' '.join(args.ab)}) {rtf_a:6.2f}x, B (default) "
+            f"{rtf_b:6.2f}x, ratio B/A {rtf_b / rtf_a:5.2f}  exit A {a['exit']}, "
+            f"final pose A==B {a['final'] == fig[name]['final']}"
         )
     for name, r in runs.items():
         print(

@@ -1,0 +1,142 @@
+"""The in-process serial line (drivers/serial_urls/protocol_inprocess.py) as a pyserial
+port: real bytes through serial_for_url("inprocess://..."), pyserial's read semantics
+(partial reads, timeouts, blocking), close and cancel_read ending a blocked read, overruns,
+and the built-in simulator's link and fault injections over it."""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import threading
+import time
+
+import numpy as np
+import pytest
+import serial
+
+import drivers.serial_urls  # noqa: F401  (registers inprocess://)
+from drivers.serial_frames import GYRO_FRAME_LEN
+from drivers.serial_sensors import open_gyro
+from firmware_sim.serial_sensors import GyroEmulator, SerialLink
+from rover_hil.config import load
+
+pytestmark = pytest.mark.timeout(30)
+_names = itertools.count()
+
+
+def _pair(**host_kw) -> tuple[serial.SerialBase, serial.SerialBase]:
+    """(device end, host end) of a fresh line."""
+    url = f"inprocess://test{next(_names)}"
+    device = serial.serial_for_url(f"{url}?end=device", baudrate=115200)
+    host = serial.serial_for_url(url, baudrate=115200, **host_kw)
+    return device, host
+
+
+def test_bytes_cross_in_both_directions_and_partial_reads_return_what_is_there() -> None:
+    device, host = _pair(timeout=0.05)
+    try:
+        assert device.write(b"hello world") == 11
+        assert (host.in_waiting, device.out_waiting) == (11, 11)
+        assert host.read(5) == b"hello"
+        t0 = time.monotonic()
+        assert host.read(100) == b" world"  # fewer than asked: what there is, at the timeout
+        assert time.monotonic() - t0 >= 0.04
+        assert host.read(1) == b""  # nothing: empty at the timeout
+        assert host.write(b"ack") == 3
+        assert device.read(3) == b"ack"  # the other direction; the device reads it back
+        assert host.in_waiting == 0 and device.in_waiting == 0
+    finally:
+        host.close()
+        device.close()
+
+
+def test_a_read_returns_as_soon_as_its_bytes_are_there_and_timeout_zero_never_blocks() -> None:
+    device, host = _pair(timeout=5.0)
+    try:
+        threading.Timer(0.05, device.write, (b"abc",)).start()
+        t0 = time.monotonic()
+        assert host.read(3) == b"abc"
+        assert time.monotonic() - t0 < 2.0  # woken by the write, not by the 5 s timeout
+        host.timeout = 0
+        device.write(b"xy")
+        assert host.read(10) == b"xy"
+        assert host.read(10) == b""
+    finally:
+        host.close()
+        device.close()
+
+
+@pytest.mark.parametrize("how", ["close", "cancel_read"])
+def test_close_or_cancel_read_wakes_a_blocked_reader(how) -> None:
+    device, host = _pair(timeout=None)  # blocks until its bytes come
+    got: list[bytes] = []
+    t = threading.Thread(target=lambda: got.append(host.read(10)))
+    try:
+        t.start()
+        time.sleep(0.1)
+        assert t.is_alive()
+        getattr(host, how)()
+        t.join(2.0)
+        assert not t.is_alive() and got == [b""]
+    finally:
+        host.close()
+        device.close()
+
+
+def test_bytes_beyond_the_readers_buffer_are_lost_as_an_overrun() -> None:
+    device, host = _pair(timeout=0)
+    try:
+        assert device.write(bytes(host.buffer_size - 10)) == host.buffer_size - 10
+        assert device.write(b"0123456789abc") == 10  # what fits; the rest is lost
+        assert len(host.read(10_000)) == host.buffer_size
+    finally:
+        host.close()
+        device.close()
+
+
+def test_an_end_opens_once_either_end_may_open_first_and_bad_urls_say_why() -> None:
+    url = f"inprocess://test{next(_names)}"
+    host = serial.serial_for_url(url, baudrate=9600, timeout=0.1)
+    with pytest.raises(serial.SerialException, match="host end is already open"):
+        serial.serial_for_url(url, baudrate=9600)
+    device = serial.serial_for_url(f"{url}?end=device", baudrate=9600)
+    device.write(b"late")
+    assert host.read(4) == b"late"
+    host.close()
+    device.close()
+    with pytest.raises(serial.SerialException, match="needs a name"):
+        serial.serial_for_url("inprocess://", baudrate=9600)
+    with pytest.raises(serial.SerialException, match="unknown option end='middle'"):
+        serial.serial_for_url(f"{url}?end=middle", baudrate=9600)
+    with pytest.raises(serial.PortNotOpenError):
+        host.read(1)
+
+
+def test_the_simulators_link_and_its_faults_over_an_inprocess_line() -> None:
+    """Through SerialLink("inprocess") and the driver, as the built-in simulator wires them:
+    frames decode, injected garbage is skipped and counted, a dropout sends nothing."""
+    cfg = load()
+    baud = cfg.sensors.gyro.baud
+    emu = GyroEmulator(cfg, np.random.default_rng(1))
+    rng = np.random.default_rng(2)
+
+    async def run() -> tuple[dict, int]:
+        with SerialLink("inprocess", baud=baud, name="gyro") as link:
+            assert isinstance(link.bridge_end, str) and link.bridge_end.startswith("inprocess://")
+            sensor = open_gyro(link.bridge_end, baud)  # opened like a device path
+            try:
+                for k in range(10):
+                    if k == 3:
+                        link.inject_garbage(40, rng)
+                    link.set_dropout(k == 6)
+                    link.write(emu.frame(0.02 * k, 0.1))
+                    assert await sensor.wait_bytes(link.bytes_written, 5.0)
+                return sensor.stats, link.dropped_bytes
+            finally:
+                sensor.close()
+
+    st, dropped = asyncio.run(run())
+    assert dropped == GYRO_FRAME_LEN
+    assert st["samples"] == 9  # one of ten frames silenced
+    assert st["garbage_bytes"] >= 40 - GYRO_FRAME_LEN and st["crc_errors"] == 0
+    assert st["lost"] == 1  # the silenced frame's sequence number is missing
