@@ -13,6 +13,11 @@ and telemetry"); the rest cannot have arrived earlier, so this costs no latency 
 sleep's own wake-up. A lockstep far end writes at no baud rate at all and the bridge waits
 for its bytes (wait_bytes): that wait cuts the sleep short, and no sleep starts while it
 lasts.
+
+Lockstep on an in-process line (`in_writer=True` and a port with `deliver_in_writer`, the
+`inprocess://` lines of drivers/serial_urls): there is no reader thread; the simulator's
+write hands its bytes to the same decoding step in its own thread (the event loop's, in
+lockstep), so waiting for them needs no thread wake. Any other port gets the reader thread.
 """
 
 from __future__ import annotations
@@ -73,6 +78,7 @@ class SerialSensor(Generic[T]):
         name: str,
         *,
         read_timeout_s: float = READ_TIMEOUT_S,
+        in_writer: bool = False,
     ) -> None:
         if baud <= 0:
             raise ConfigError(f"{name}: baud must be > 0 (got {baud})")
@@ -100,6 +106,8 @@ class SerialSensor(Generic[T]):
         self._nudge = threading.Event()  # ends the reader's frame sleep: close(), wait_bytes()
         self._closed = False
         self._thread: threading.Thread | None = None
+        self._in_writer = in_writer and hasattr(self._ser, "deliver_in_writer")
+        self._delivering = False
 
     def _open(self, port: str) -> serial.SerialBase:
         try:
@@ -112,7 +120,11 @@ class SerialSensor(Generic[T]):
         """Start the reader thread (idempotent); returns self."""
         if self._closed:
             raise RuntimeError(f"{self.name}: sensor is closed")
-        if self._thread is None:
+        if self._in_writer:
+            if not self._delivering:
+                self._delivering = True
+                self._ser.deliver_in_writer(self._received)  # type: ignore[union-attr]
+        elif self._thread is None:
             self._thread = threading.Thread(
                 target=self._run, name=f"serial-{self.name}", daemon=True
             )
@@ -127,6 +139,8 @@ class SerialSensor(Generic[T]):
         self._stop.set()
         self._nudge.set()
         ser = self._ser
+        if self._delivering and ser is not None and ser.is_open:
+            ser.deliver_in_writer(None)  # type: ignore[attr-defined]
         if ser is not None and hasattr(ser, "cancel_read"):
             try:
                 ser.cancel_read()  # wake a blocked read at once
@@ -162,24 +176,30 @@ class SerialSensor(Generic[T]):
                 continue
             if not data:
                 continue
-            rx_time = time.monotonic()
-            with self._lock:
-                samples = self._decoder.feed(data, rx_time)
-                self._bytes += len(data)
-                pending = self._decoder.pending_bytes
-                if samples:
-                    self._latest = samples[-1]
-                    self._count += len(samples)
-                    wake = True
-                else:
-                    wake = self._bytes >= self._bytes_target
-            if wake:
-                self._waiters.wake_all()
+            pending = self._received(data)
             if pending and self._bytes_target == float("inf"):
                 # The rest of this frame is at least its byte times away: sleep through them,
                 # unless someone waits for bytes that are already written (lockstep).
                 self._nudge.wait((self._decoder.frame_len - pending) * self._byte_time_s)
                 self._nudge.clear()
+
+    def _received(self, data: bytes) -> int:
+        """Decode bytes just read (the reader thread) or written (in_writer); the bytes of a
+        begun frame left pending."""
+        rx_time = time.monotonic()
+        with self._lock:
+            samples = self._decoder.feed(data, rx_time)
+            self._bytes += len(data)
+            pending = self._decoder.pending_bytes
+            if samples:
+                self._latest = samples[-1]
+                self._count += len(samples)
+                wake = True
+            else:
+                wake = self._bytes >= self._bytes_target
+        if wake:
+            self._waiters.wake_all()
+        return pending
 
     def _on_read_error(self, e: BaseException) -> None:
         with self._lock:
@@ -251,14 +271,25 @@ class SerialSensor(Generic[T]):
 
 
 def open_gyro(
-    port_or_serial: str | serial.SerialBase, baud: int, *, name: str = "gyro"
+    port_or_serial: str | serial.SerialBase,
+    baud: int,
+    *,
+    name: str = "gyro",
+    in_writer: bool = False,
 ) -> SerialSensor[GyroSample]:
-    """A started reader of the binary yaw gyro (docs/protocol.md, "Serial: yaw gyro")."""
-    return SerialSensor(port_or_serial, baud, GyroDecoder(), name).start()
+    """A started reader of the binary yaw gyro (docs/protocol.md, "Serial: yaw gyro");
+    in_writer: lockstep delivery on an in-process line (module docstring)."""
+    return SerialSensor(port_or_serial, baud, GyroDecoder(), name, in_writer=in_writer).start()
 
 
 def open_inclinometer(
-    port_or_serial: str | serial.SerialBase, baud: int, *, name: str = "inclinometer"
+    port_or_serial: str | serial.SerialBase,
+    baud: int,
+    *,
+    name: str = "inclinometer",
+    in_writer: bool = False,
 ) -> SerialSensor[InclinometerSample]:
-    """A started reader of the ASCII inclinometer (docs/protocol.md, "Serial: inclinometer")."""
-    return SerialSensor(port_or_serial, baud, InclinometerDecoder(), name).start()
+    """A started reader of the ASCII inclinometer (docs/protocol.md, "Serial: inclinometer");
+    in_writer: lockstep delivery on an in-process line (module docstring)."""
+    decoder = InclinometerDecoder()
+    return SerialSensor(port_or_serial, baud, decoder, name, in_writer=in_writer).start()

@@ -129,9 +129,13 @@ def _open_serial(
 ) -> None:
     from drivers.serial_sensors import open_gyro, open_inclinometer
 
-    io.gyro = open_gyro(gyro_port, cfg.sensors.gyro.baud)
+    # Lockstep: an in-process line hands its bytes over in the simulator's (writer's) thread.
+    lockstep = io.cycle_marks is not None
+    io.gyro = open_gyro(gyro_port, cfg.sensors.gyro.baud, in_writer=lockstep)
     closing(stack, "gyro close", io.gyro.close)
-    io.inclinometer = open_inclinometer(incl_port, cfg.sensors.inclinometer.baud)
+    io.inclinometer = open_inclinometer(
+        incl_port, cfg.sensors.inclinometer.baud, in_writer=lockstep
+    )
     closing(stack, "inclinometer close", io.inclinometer.close)
 
 

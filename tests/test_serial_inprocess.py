@@ -140,3 +140,54 @@ def test_the_simulators_link_and_its_faults_over_an_inprocess_line() -> None:
     assert st["samples"] == 9  # one of ten frames silenced
     assert st["garbage_bytes"] >= 40 - GYRO_FRAME_LEN and st["crc_errors"] == 0
     assert st["lost"] == 1  # the silenced frame's sequence number is missing
+
+
+def test_delivery_in_the_writers_thread_keeps_order_and_detaches() -> None:
+    device, host = _pair(timeout=0)
+    got: list[tuple[bytes, str]] = []
+    try:
+        device.write(b"early")  # buffered before anyone takes delivery: handed over first
+        host.deliver_in_writer(lambda b: got.append((b, threading.current_thread().name)))
+        device.write(b"one")
+        t = threading.Thread(target=device.write, args=(b"two",), name="writer")
+        t.start()
+        t.join()
+        me = threading.current_thread().name
+        assert got == [(b"early", me), (b"one", me), (b"two", "writer")]
+        assert host.in_waiting == 0 and host.read(10) == b""  # delivered, not buffered
+        host.deliver_in_writer(None)
+        device.write(b"three")
+        assert len(got) == 3 and host.read(10) == b"three"  # buffered for read() again
+        taken: list[bytes] = []
+        host.deliver_in_writer(taken.append)
+        host.close()  # detaches: the receiver gets nothing after close
+        device.write(b"four")
+        assert taken == []
+    finally:
+        host.close()
+        device.close()
+
+
+def test_a_lockstep_sensor_decodes_in_the_writers_thread_without_a_reader_thread() -> None:
+    """in_writer=True on an inprocess:// line: the simulator's write decodes the frame before
+    it returns (no thread to wake), wait_bytes is then already satisfied; on loop:// (no
+    delivery in the writer) the same call falls back to the reader thread."""
+    cfg = load()
+    baud = cfg.sensors.gyro.baud
+    emu = GyroEmulator(cfg, np.random.default_rng(3))
+
+    async def run(mode: str) -> tuple[int, int, bool]:
+        with SerialLink(mode, baud=baud, name="gyro") as link:
+            sensor = open_gyro(link.bridge_end, baud, in_writer=True)
+            try:
+                threads = sum(t.name == "serial-gyro" for t in threading.enumerate())
+                link.write(emu.frame(0.0, 0.1))
+                seen_at_once = sensor.count
+                ok = await sensor.wait_bytes(link.bytes_written, 5.0)
+                return threads, seen_at_once, ok and sensor.count == 1
+            finally:
+                sensor.close()
+
+    assert asyncio.run(run("inprocess")) == (0, 1, True)
+    threads, _, ok = asyncio.run(run("loop"))
+    assert threads == 1 and ok

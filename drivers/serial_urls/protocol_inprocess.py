@@ -13,6 +13,13 @@ put and a get, each a Python-level Condition, per byte: 37 of each per SYNC cycl
 two lines); here a write appends the whole chunk to a bytearray under one Condition and a
 read takes up to what it asked for at once.
 
+Delivery in the writer's thread (`deliver_in_writer(receiver)`, lockstep only): instead of
+being buffered for read(), each chunk the other end writes is handed to `receiver` by the
+writing thread, before its write() returns (bytes already buffered first, then every
+chunk in write order). A lockstep simulation's bridge uses it so that no reader thread has
+to wake for bytes written in the event loop's own thread (the counterpart of the CAN bus's
+dispatch in the sender, drivers/can_inprocess.py); read() then gets nothing.
+
 pyserial's semantics otherwise: read(n) returns once n bytes are there, or at the timeout
 with what is there (timeout None: blocks until n; 0: at once); cancel_read() and close()
 end a blocked read at once. No flow control, as on a 3-wire UART: bytes beyond the reading
@@ -25,6 +32,7 @@ from __future__ import annotations
 import threading
 import time
 import urllib.parse
+from collections.abc import Callable
 from typing import Any
 
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException, to_bytes
@@ -42,6 +50,10 @@ class _Line:
         self.cond = threading.Condition(threading.Lock())
         self.buffers = {"host": bytearray(), "device": bytearray()}  # bytes each end reads
         self.open_ends: set[str] = set()
+        # deliver_in_writer(): who takes each end's bytes in the writer's thread, if anyone;
+        # changed and called under `dispatch` (chunks in write order, never after detach).
+        self.receivers: dict[str, Callable[[bytes], None] | None] = {"host": None, "device": None}
+        self.dispatch = threading.Lock()
 
 
 _lines: dict[str, _Line] = {}
@@ -95,6 +107,7 @@ class Serial(SerialBase):
     def close(self) -> None:
         line = self._line
         if self.is_open and line is not None:
+            self.deliver_in_writer(None)
             self.is_open = False
             with _lines_lock:
                 line.open_ends.discard(self._end)
@@ -156,13 +169,33 @@ class Serial(SerialBase):
     def write(self, data: Any) -> int:
         line = self._checked()
         data = to_bytes(data)
-        tx = line.buffers["device" if self._end == "host" else "host"]
-        with line.cond:
-            n = max(0, min(len(data), self.buffer_size - len(tx)))
-            if n:
-                tx += data[:n] if n < len(data) else data
-                line.cond.notify_all()
-        return n
+        other = "device" if self._end == "host" else "host"
+        with line.dispatch:
+            receiver = line.receivers[other]
+            if receiver is not None:
+                if data:
+                    receiver(data)
+                return len(data)
+            tx = line.buffers[other]
+            with line.cond:
+                n = max(0, min(len(data), self.buffer_size - len(tx)))
+                if n:
+                    tx += data[:n] if n < len(data) else data
+                    line.cond.notify_all()
+            return n
+
+    def deliver_in_writer(self, receiver: Callable[[bytes], None] | None) -> None:
+        """Hand the bytes written to this end to `receiver` in the writer's thread (see the
+        module docstring), the buffered ones now; None: buffer them for read() again."""
+        line = self._checked()
+        with line.dispatch:
+            with line.cond:
+                rx = line.buffers[self._end]
+                pending = bytes(rx)
+                rx.clear()
+                line.receivers[self._end] = receiver
+            if receiver is not None and pending:
+                receiver(pending)
 
     def cancel_read(self) -> None:
         line = self._line
