@@ -191,3 +191,25 @@ def test_a_lockstep_sensor_decodes_in_the_writers_thread_without_a_reader_thread
     assert asyncio.run(run("inprocess")) == (0, 1, True)
     threads, _, ok = asyncio.run(run("loop"))
     assert threads == 1 and ok
+
+
+@pytest.mark.parametrize("realtime", [False, True])
+def test_the_builtin_simulator_decodes_in_the_writer_only_in_lockstep(realtime) -> None:
+    """The bridge's wiring (rover_hil/backends.py): lockstep on the built-in simulator takes
+    delivery in the writer (no reader threads); a real-time run keeps the reader threads,
+    the path hardware and the bridge's CPU budget use."""
+    from rover_hil import backends
+
+    cfg = load(bus="sim", overrides=["sim.profile=ideal"])
+
+    async def run() -> tuple[set[str], bool]:
+        async with backends.builtin_sim_io(cfg, realtime=realtime, camera=False) as io:
+            names = {t.name for t in threading.enumerate()} & {
+                "serial-gyro",
+                "serial-inclinometer",
+            }
+            return names, io.cycle_marks is not None and isinstance(io.gyro.stats, dict)
+
+    names, lockstep = asyncio.run(run())
+    assert lockstep is not realtime
+    assert names == (set() if not realtime else {"serial-gyro", "serial-inclinometer"})
