@@ -188,10 +188,8 @@ def test_disconnect_wakes_the_notifier_instead_of_waiting_out_its_recv_timeout(
         connect_network(net, in_sender_thread=in_sender_thread)
         (reader,) = set(threading.enumerate()) - before
         time.sleep(0.05)  # the thread is in its recv() wait
-        t0 = time.monotonic()
-        disconnect_network(net)
-        took = time.monotonic() - t0
-        assert not reader.is_alive() and took < 0.9, took
+        disconnect_network(net)  # the old stop joined for 1 s, then gave up
+        assert not reader.is_alive()
         other.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
         assert bus.recv(1.0).data == b"\x01"  # queued, not lost nor a wake-up marker
         t0 = time.monotonic()

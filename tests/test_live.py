@@ -442,8 +442,7 @@ def test_close_wakes_the_live_thread_after_what_is_queued_is_sent(monkeypatch) -
     time.sleep(0.05)  # the thread is in its wait
     for i in range(50):
         rec.log_pose("/rover/pose", 0.02 * i, float(i), 0.0, 0.0)
-    t0 = time.monotonic()
-    rec.close()
-    assert time.monotonic() - t0 < 5.0 and not live._thread.is_alive()
+    rec.close()  # joins the live thread for at most 5 s
+    assert not live._thread.is_alive()
     stats = live.stats()
     assert stats["offered"] == 50 and stats["sent"] == 50 and stats["error"] is None

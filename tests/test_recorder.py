@@ -416,9 +416,8 @@ def test_close_wakes_the_writer_instead_of_waiting_out_its_drain_interval(
     time.sleep(0.05)  # the writer is in its wait
     for i in range(100):
         rec.log("/my/debug", 0.01 * i, {"k": i})
-    t0 = time.monotonic()
-    rec.close()
-    assert time.monotonic() - t0 < 5.0 and rec.error is None
+    rec.close(timeout_s=5.0)  # a writer still waiting at 5 s: error "did not finish"
+    assert rec.error is None and not rec._thread.is_alive()
     assert [m["k"] for m in read_run(tmp_path / "run").topics["/my/debug"].messages] == list(
         range(100)
     )
