@@ -2,7 +2,7 @@
 camera's frames) against the built-in simulator, in this process, with the CPU time of
 every thread measured (tools/thread_cpu.py). The simulator's threads (the drives' receive
 thread, which also runs the plant and renders the camera, their heartbeat threads, the
-serial pacers, the sand prefetch) are left out; what remains is what the rover's computer
+serial pacers, the sand prefetch, the camera's noise worker) are left out; what remains is what the rover's computer
 would run. Counted from the loops' start to their end (bring-up excluded).
 
 Baseline in the same invocation: one core for the run's wall time (the figure is a share of
@@ -29,6 +29,7 @@ GOAL_SHARE = 0.10
 # Threads of the far end (firmware_sim) and of this tool: not the bridge's.
 NOT_BRIDGE = (
     "can receive: drives (far end)",
+    "camera-noise",
     "drives-heartbeat",
     "pace-",
     "sand-prefetch",
