@@ -176,3 +176,32 @@ def test_stop_ends_the_worker_even_if_a_cancel_is_lost() -> None:
         return vo._task.done()
 
     assert asyncio.run(main()) and cam.swallowed == 2
+
+
+class _BehindCamera:
+    """A camera with a frame the worker has not processed: caught_up() waits."""
+
+    class _Frame:
+        seq = 7
+
+    def latest(self) -> object:
+        return self._Frame()
+
+
+def test_caught_up_is_cancelled_even_as_progress_is_made() -> None:
+    """A stop cancels the sensor step inside caught_up(); on Python 3.11 asyncio.wait_for
+    dropped a cancel that arrived as the progress event was set, and the step waited on."""
+
+    async def main() -> str:
+        vo = VOWorker(_BehindCamera(), 0.2)  # not started: no task, no progress of its own
+        waiting = asyncio.create_task(vo.caught_up(3.0))
+        await asyncio.sleep(0.01)
+        vo._progress.set()  # progress and the cancel in the same loop iteration
+        waiting.cancel()
+        try:
+            result = await waiting
+        except asyncio.CancelledError:
+            return "cancelled"
+        return f"returned {result}"
+
+    assert asyncio.run(main()) == "cancelled"

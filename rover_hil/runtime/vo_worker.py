@@ -153,10 +153,13 @@ class VOWorker:
             if remaining <= 0 or (self._task is not None and self._task.done()):
                 return False
             self._progress.clear()
+            # asyncio.wait, not wait_for: on Python 3.11 wait_for can drop a cancel that
+            # arrives as the event is set (drivers/thread_waiters.py), and a stop cancels this.
+            progress = asyncio.ensure_future(self._progress.wait())
             try:
-                await asyncio.wait_for(self._progress.wait(), remaining)
-            except TimeoutError:
-                pass
+                await asyncio.wait({progress}, timeout=remaining)
+            finally:
+                progress.cancel()
 
     def take(self) -> list[tuple[float, float, VOEstimate]]:
         out, self.results = self.results, []
