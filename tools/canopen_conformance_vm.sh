@@ -36,10 +36,12 @@ stamp conformance_done
 # The guest runs Python 30-50x slower than the host (docs/vcan.md): only wall-clock limits are
 # widened, as in tools/vcan_session.sh (and the heartbeat consumer time, as the sim profile
 # does: a starved receive thread sees beats late); the SYNC period is not judged here.
+# 3 s of rover time per SCALE: in the TCG guest a sensor step takes a few hundred ms, and a
+# 3 s drive gave 9-12 SYNCs, at the conformance report's floor of 10 intervals.
 "$BIN/rover-hil" --set drives.sdo_timeout_s=5 --set drives.state_timeout_s=5 \
     --set drives.boot_timeout_s=60 --set control.safety.max_consecutive_overruns=100000 \
     --set drives.heartbeat_timeout_ms=1000 \
-    drive --bus vcan --realtime --duration 3 --no-camera --json --out "$OUT/run" \
+    drive --bus vcan --realtime --duration "$((3 * SCALE))" --no-camera --json --out "$OUT/run" \
     > "$OUT/drive.json" 2> "$OUT/drive.err"
 echo $? > "$OUT/drive.rc"
 stamp drive_done
