@@ -196,7 +196,7 @@ def test_caught_up_is_cancelled_even_as_progress_is_made() -> None:
         vo = VOWorker(_BehindCamera(), 0.2)  # not started: no task, no progress of its own
         waiting = asyncio.create_task(vo.caught_up(3.0))
         await asyncio.sleep(0.01)
-        vo._progress.set()  # progress and the cancel in the same loop iteration
+        vo._progress.wake_all()  # progress and the cancel in the same loop iteration
         waiting.cancel()
         try:
             result = await waiting

@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from drivers.thread_waiters import KEEP_WAITING, ThreadWaiters
 from rover_hil.estimation.visual_odometry import VOEstimate, VOParams, estimate_motion
 
 log = logging.getLogger(__name__)
@@ -54,7 +56,9 @@ class VOWorker:
         self.rejected = 0
         self._prev = None
         self._task: asyncio.Task | None = None
-        self._progress = asyncio.Event()
+        # The one waiter mechanism of the drivers (it waits through asyncio.wait, which keeps a
+        # stop's cancel that Python 3.11's wait_for could drop as progress is made).
+        self._progress = ThreadWaiters(threading.Lock())
 
     def start(self) -> None:
         self._task = asyncio.create_task(self._run())
@@ -79,7 +83,7 @@ class VOWorker:
         try:
             await self._frames()
         finally:
-            self._progress.set()  # a caller of caught_up() learns that the worker ended
+            self._progress.wake_all()  # a caller of caught_up() learns that the worker ended
 
     async def _frames(self) -> None:
         loop = asyncio.get_running_loop()
@@ -101,7 +105,7 @@ class VOWorker:
                 self._prev = None
                 self._gyro_rates = []
                 self.processed_seq = frame.seq
-                self._progress.set()
+                self._progress.wake_all()
                 continue
             if self.on_frame is not None:
                 self.on_frame(frame)
@@ -127,7 +131,7 @@ class VOWorker:
                 self._gyro_rates = []
             self._prev = frame
             self.processed_seq = frame.seq
-            self._progress.set()
+            self._progress.wake_all()
 
     def _check(self, image: Any) -> str:
         """Why a frame cannot be used ('' if it can): wrong type, size or channels."""
@@ -144,22 +148,16 @@ class VOWorker:
     async def caught_up(self, limit_s: float) -> bool:
         """Lockstep only: wait until every frame the camera has delivered is processed;
         False if that has not happened after `limit_s` (a safety limit) or the worker ended."""
-        deadline = time.monotonic() + limit_s
-        while True:
+
+        def check() -> Any:
             latest = self.camera.latest()
             if latest is None or latest.seq <= self.processed_seq:
                 return True
-            remaining = deadline - time.monotonic()
-            if remaining <= 0 or (self._task is not None and self._task.done()):
+            if self._task is not None and self._task.done():
                 return False
-            self._progress.clear()
-            # asyncio.wait, not wait_for: on Python 3.11 wait_for can drop a cancel that
-            # arrives as the event is set (drivers/thread_waiters.py), and a stop cancels this.
-            progress = asyncio.ensure_future(self._progress.wait())
-            try:
-                await asyncio.wait({progress}, timeout=remaining)
-            finally:
-                progress.cancel()
+            return KEEP_WAITING
+
+        return bool(await self._progress.wait(check, limit_s))
 
     def take(self) -> list[tuple[float, float, VOEstimate]]:
         out, self.results = self.results, []
