@@ -36,14 +36,18 @@ class ThreadWaiters:
                     return result
                 entry = (loop, loop.create_future())
                 self._waiters.append(entry)
-            remaining = deadline - loop.time()
+            fut = entry[1]
+            # The timeout resolves the same future a wake does: awaiting it bare is
+            # cancel-safe (a cancel that comes as it completes still raises here), and costs
+            # one timer handle, not asyncio.wait's second future and callbacks per wait
+            # (docs/PERFORMANCE.md, "Round 3: the bridge's CPU in real time").
+            timer = loop.call_at(deadline, _resolve, fut) if deadline > loop.time() else None
             try:
-                if remaining > 0:
-                    # asyncio.wait, not wait_for: on Python 3.11 wait_for drops a cancel that
-                    # arrives as the future completes (a driver thread waking us), and a task
-                    # that is being stopped would then wait on forever.
-                    await asyncio.wait((entry[1],), timeout=remaining)
+                if timer is not None:
+                    await fut
             finally:
+                if timer is not None:
+                    timer.cancel()
                 with self._lock:
                     with contextlib.suppress(ValueError):
                         self._waiters.remove(entry)
