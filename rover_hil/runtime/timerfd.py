@@ -11,6 +11,7 @@ is missing (not Linux) `open_timer` returns None and Deadlines keeps asyncio.sle
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import ctypes
 import ctypes.util
 import os
@@ -47,6 +48,8 @@ class DeadlineTimer:
             err = ctypes.get_errno()
             raise OSError(err, f"timerfd_create: {os.strerror(err)}")
         self.fd = fd
+        self._loop: asyncio.AbstractEventLoop | None = None  # the loop watching fd
+        self._fut: asyncio.Future[None] | None = None  # the sleep in progress
 
     def _arm(self, deadline_s: float) -> None:
         sec = int(deadline_s)
@@ -70,22 +73,36 @@ class DeadlineTimer:
         past returns at once)."""
         loop = asyncio.get_running_loop()
         fut = loop.create_future()
-
-        def fired() -> None:
-            if self._drain() and not fut.done():
-                fut.set_result(None)
-
+        if self._loop is not loop:
+            # Watched from the first sleep to close(), not added and removed per sleep: two
+            # epoll_ctl calls and a selector key fewer per cycle (docs/PERFORMANCE.md,
+            # "Round 3: the bridge's CPU in real time").
+            self._unwatch()
+            loop.add_reader(self.fd, self._fired)
+            self._loop = loop
         # Arming clears any expiry left from a cancelled wait (timerfd_settime(2)): it cannot
         # end this sleep early.
         self._arm(deadline_s)
-        loop.add_reader(self.fd, fired)
+        self._fut = fut
         try:
             await fut
         finally:
-            loop.remove_reader(self.fd)
+            self._fut = None
+
+    def _fired(self) -> None:
+        fut = self._fut
+        if self._drain() and fut is not None and not fut.done():
+            fut.set_result(None)
+
+    def _unwatch(self) -> None:
+        if self._loop is not None:
+            with contextlib.suppress(RuntimeError):  # that loop is closed: nothing watches
+                self._loop.remove_reader(self.fd)
+            self._loop = None
 
     def close(self) -> None:
         if self.fd >= 0:
+            self._unwatch()
             os.close(self.fd)
             self.fd = -1
 
