@@ -75,6 +75,10 @@ class _Gate(can.Listener):
         except Exception as e:  # a bad frame must not stop the receive thread
             log.warning("frame 0x%03X %s: %s", msg.arbitration_id, bytes(msg.data).hex(), e)
 
+    # The Notifier calls the listener itself: Listener.__call__ would only add a Python call
+    # per frame (docs/PERFORMANCE.md, "Round 3: the bridge's CPU in real time").
+    __call__ = on_message_received
+
     def stop(self) -> None:
         pass
 

@@ -51,7 +51,8 @@ log = logging.getLogger(__name__)
 
 DEFAULT_EDS = Path(__file__).resolve().parent.parent / "config" / "drives.eds"
 STALL_CREDIT_MIN_S = 0.05  # a heartbeat check later than this counts as our own stall
-WATCHDOG_PERIOD_S = 0.02  # heartbeat timeout check; detection latency <= this
+WATCHDOG_PERIOD_S = 0.02  # heartbeat timeout check; detection latency <= this + the slack
+WATCHDOG_SLACK_S = 0.005  # the watchdog's check after the latest one, whoever made it
 STATE_POLL_S = 0.005  # statusword polling during the CiA 402 walk
 CAN_ERR_BUSOFF = 0x040  # SocketCAN error class bit in an error frame's ID
 # The TPDO objects the feedback needs (each lands on _Node.sw, .pos, .vel, .torque).
@@ -62,6 +63,19 @@ _FEEDBACK = (
     cia402.TORQUE_ACTUAL,
 )
 _COUNTED = -1  # _Node.tpdos_received once the node's answer to the latest SYNC is complete
+
+
+_STATE_NAMES: dict[int, str] = {}  # statusword -> its state's name (at most 2**16 entries)
+
+
+def _state_name(sw: int) -> str:
+    """The name of the CiA 402 state a statusword shows, decoded once per statusword: the
+    feedback names eight of them every SYNC, nearly always the same ones."""
+    name = _STATE_NAMES.get(sw)
+    if name is None:
+        st = cia402.decode_state(sw)
+        name = _STATE_NAMES[sw] = st.value if st else f"UNDEFINED 0x{sw:04X}"
+    return name
 
 
 class MotorError(Exception):
@@ -194,6 +208,8 @@ class _ErrorListener(can.Listener):
         elif cob not in (cia402.SYNC_COB_ID, cia402.NMT_COB_ID):
             self.master._malformed("unexpected_cob_id", cob, "no drive sends this")
 
+    __call__ = on_message_received  # what the Notifier calls: one Python call fewer a frame
+
     def on_error(self, exc: Exception) -> None:
         self.master._emit("bus_error", None, f"receive failed: {exc}")
 
@@ -209,6 +225,8 @@ class _ReceivedCounter(can.Listener):
     def on_message_received(self, msg: can.Message) -> None:
         if msg.is_rx:
             self.master._count_received()
+
+    __call__ = on_message_received
 
 
 class MotorController:
@@ -235,7 +253,8 @@ class MotorController:
         self.network = canopen.Network(bus)
         self.network.NOTIFIER_CYCLE = 0.05  # recv timeout of the notifier thread: quick close()
         gate_canopen(self.network)  # 29-bit, remote, FD frames: _ErrorListener counts them
-        self.network.listeners.append(_ReceivedCounter(self))
+        if sync_clock:  # only lockstep waits on the count (wait_received): no lock per frame else
+            self.network.listeners.append(_ReceivedCounter(self))
         eds = str(eds_path or DEFAULT_EDS)
         self.nodes: dict[int, _Node] = {}
         for kind, ids in (("drive", d.drive_node_ids), ("steer", d.steer_node_ids)):
@@ -260,7 +279,11 @@ class MotorController:
         self._last_sync_time = 0.0
         self._beats: PeriodicFrames | None = None
         self._hb_task = None  # the heartbeat's task (PeriodicFrames.add)
-        self._watchdog: asyncio.Task | None = None
+        # The heartbeat watchdog: a timer WATCHDOG_PERIOD_S after the latest check, whoever
+        # made it (sync() and drain_events() check every cycle), on this loop and thread.
+        self._watch_loop: asyncio.AbstractEventLoop | None = None
+        self._watch_thread: int | None = None
+        self._watch_timer: asyncio.TimerHandle | None = None
         self._connected = False
         self._in_sender = False  # frames dispatched in the sending thread (connect_network)
         self._extra_listeners: list[can.Listener] = []
@@ -307,7 +330,9 @@ class MotorController:
         else:
             await asyncio.gather(*(self._bring_up(n) for n in self.nodes.values()))
         if not self._sync_clock:  # on simulated time sync() and drain_events() check
-            self._watchdog = asyncio.get_running_loop().create_task(self._watch())
+            self._watch_loop = asyncio.get_running_loop()
+            self._watch_thread = threading.get_ident()
+            self._check_heartbeats()  # arms the watchdog
 
     async def _bring_up(self, n: _Node) -> None:
         await asyncio.to_thread(self._configure, n)
@@ -528,7 +553,10 @@ class MotorController:
         """Lockstep: feedback once `n_frames` frames from the other nodes have arrived and
         been handled since this master's bus was opened (a lockstep far end says how many it
         sent: rover_io.CycleMark), None if they have not after `limit_s` (a safety limit,
-        not a cycle time: the caller ends the run). One waiter at a time (the sensor loop)."""
+        not a cycle time: the caller ends the run). One waiter at a time (the sensor loop).
+        Only with sync_clock: the frames are counted for a lockstep far end only."""
+        if not self._sync_clock:
+            raise RuntimeError("wait_received: a lockstep (sync_clock) master only")
 
         def check() -> bool:
             if self._received >= n_frames:
@@ -548,27 +576,23 @@ class MotorController:
             self._waiters.wake_all()
 
     def feedback(self) -> MotorFeedback:
+        dn, sn = self._drive_nodes, self._steer_nodes
         with self._lock:
             nodes = list(self.nodes.values())
-            raw = {n.id: (n.sw, n.pos, n.vel, n.torque, n.node_sync) for n in nodes}
             count = self._sync_count
-        dn, sn = self._drive_nodes, self._steer_nodes
+            statusword = {n.id: n.sw for n in nodes}
+            fresh = {n.id: n.node_sync == count for n in nodes}
+            steer_pos, steer_vel = [n.pos for n in sn], [n.vel for n in sn]
+            wheel_vel, torque = [n.vel for n in dn], [n.torque for n in dn]
         du, su = self._units(dn), self._units(sn)
-        col = lambda ns, k: [raw[n.id][k] for n in ns]  # noqa: E731
-        fresh = {i: v[4] == count for i, v in raw.items()}
-
-        def state_name(sw: int) -> str:
-            st = cia402.decode_state(sw)
-            return st.value if st else f"UNDEFINED 0x{sw:04X}"
-
         return MotorFeedback(
-            steering_rad=su.counts_to_rad(col(sn, 1)),
-            wheel_rate_rad_s=du.counts_s_to_rad_s(col(dn, 2)),
+            steering_rad=su.counts_to_rad(steer_pos),
+            wheel_rate_rad_s=du.counts_s_to_rad_s(wheel_vel),
             # Torque is per mille of each node's own rated torque (0x6076, read per node).
-            torque_nm=self._torques(dn, col(dn, 3)),
-            steering_rate_rad_s=su.counts_s_to_rad_s(col(sn, 2)),
-            statusword={i: v[0] for i, v in raw.items()},
-            state={i: state_name(v[0]) for i, v in raw.items()},
+            torque_nm=self._torques(dn, torque),
+            steering_rate_rad_s=su.counts_s_to_rad_s(steer_vel),
+            statusword=statusword,
+            state={i: _state_name(sw) for i, sw in statusword.items()},
             fresh=fresh,
             wheel_fresh=tuple(  # type: ignore[arg-type]
                 fresh[d.id] and fresh[st.id] for d, st in zip(dn, sn, strict=True)
@@ -577,12 +601,12 @@ class MotorController:
 
     def _torques(self, nodes: list[_Node], per_mille: list[int]) -> np.ndarray:
         fallback = self._units(nodes)  # a node not configured yet has sent nothing (0)
-        return np.array(
-            [
-                float((n.units or fallback).torque_to_nm(v))
-                for n, v in zip(nodes, per_mille, strict=True)
-            ]
-        )
+        units = [n.units or fallback for n in nodes]
+        if all(u == fallback for u in units):
+            # One conversion for the four (elementwise: the same floats as one per node); the
+            # per-node path below only when the rated torques differ.
+            return np.asarray(fallback.torque_to_nm(per_mille), dtype=float)
+        return np.array([float(u.torque_to_nm(v)) for u, v in zip(units, per_mille, strict=True)])
 
     def _units(self, nodes: list[_Node]) -> cia402.Units:
         for n in nodes:
@@ -719,12 +743,30 @@ class MotorController:
     def _check_heartbeats(self) -> None:
         if not self._connected:
             return
+        loop = self._watch_loop
+        if loop is not None and threading.get_ident() == self._watch_thread:
+            # A check puts the watchdog's off: while the sensor loop checks every cycle the
+            # watchdog never fires, a wake of the event loop fewer per cycle (docs/
+            # PERFORMANCE.md, "Round 3: the bridge's CPU in real time"). Re-armed only when
+            # due within half a period (the SYNC's check re-arms it, not drain_events' right
+            # after); the slack keeps it from racing the next SYNC's check.
+            timer = self._watch_timer
+            if timer is None or timer.when() - loop.time() < WATCHDOG_PERIOD_S / 2:
+                if timer is not None:
+                    timer.cancel()
+                self._watch_timer = loop.call_later(
+                    WATCHDOG_PERIOD_S + WATCHDOG_SLACK_S, self._check_heartbeats
+                )
         now = self._clock()
         # If this process could not check for a while (host pause, GIL, a blocked loop),
         # heartbeats that arrived in that time may not be processed yet, and an in-process
         # simulator was paused too: the stall is credited, not blamed on the nodes. A node
         # that is really gone is still found, one stall later. (Simulated time has no stalls.)
-        stall = now - self._last_check - WATCHDOG_PERIOD_S if self._last_check else 0.0
+        stall = (
+            now - self._last_check - WATCHDOG_PERIOD_S - WATCHDOG_SLACK_S
+            if self._last_check
+            else 0.0
+        )
         if self._sync_clock:
             stall = 0.0
         self._last_check = now
@@ -744,10 +786,11 @@ class MotorController:
                 f"{n.name}: no heartbeat for {age:.3f} s (timeout {self._hb_timeout_s:g} s)",
             )
 
-    async def _watch(self) -> None:
-        while True:
-            await asyncio.sleep(WATCHDOG_PERIOD_S)
-            self._check_heartbeats()
+    def _stop_watchdog(self) -> None:
+        self._watch_loop = self._watch_thread = None
+        if self._watch_timer is not None:
+            self._watch_timer.cancel()
+            self._watch_timer = None
 
     def _emit(self, kind: str, node_id: int | None, detail: str) -> None:
         self._events.append(MotorEvent(kind, node_id, detail, time.time()))
@@ -850,13 +893,7 @@ class MotorController:
                 )
             except MotorError as e:
                 log.warning("%s", e)
-        if self._watchdog is not None:
-            self._watchdog.cancel()
-            try:
-                await self._watchdog
-            except asyncio.CancelledError:
-                pass
-            self._watchdog = None
+        self._stop_watchdog()
         if self._hb_task is not None:
             self._hb_task.stop()
             self._hb_task = None

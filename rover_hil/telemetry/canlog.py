@@ -29,6 +29,8 @@ class CanLogListener(can.Listener):
     def on_message_received(self, msg: can.Message) -> None:
         self._sink(msg)
 
+    __call__ = on_message_received  # what the Notifier calls: one Python call fewer a frame
+
     def on_error(self, exc: Exception) -> None:  # the Notifier's thread died on `exc`
         log.error("CAN notifier error while logging: %s", exc)
 
