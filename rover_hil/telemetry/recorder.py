@@ -186,6 +186,7 @@ class RunRecorder:
         self.frames_written = 0
         self.created_ns = time.time_ns()
         self.origin_ns: int | None = None  # wall clock [epoch ns] at run time 0
+        self._last_t: tuple[Any, int | None, int] = (None, None, 0)  # _t_ns: t_s, origin, t_ns
         self.clock_kind: str | None = None
         self._held: list[tuple[Callable[..., Any], tuple[Any, ...]]] = []
         self._held_lock = threading.Lock()
@@ -489,10 +490,17 @@ class RunRecorder:
     # ------------------------------------------------------------------ caller-side helpers
     def _t_ns(self, t_s: float, topic: str) -> int | None:
         """The log time [epoch ns] of run time t_s (after start_clock)."""
+        # A cycle logs a dozen messages at the same run time: the last answer is kept, as one
+        # tuple (the taps of other threads may log at once) with the origin it was made with.
+        last = self._last_t
+        if type(t_s) is float and t_s == last[0] and self.origin_ns == last[1]:
+            return last[2]
         if not (isinstance(t_s, int | float | np.floating) and math.isfinite(t_s) and t_s >= 0):
             self._reject(f"{topic}: time must be finite and >= 0 s (got {t_s!r})")
             return None
-        return (self.origin_ns or 0) + round(float(t_s) * 1e9)
+        t_ns = (self.origin_ns or 0) + round(float(t_s) * 1e9)
+        self._last_t = (t_s, self.origin_ns, t_ns)
+        return t_ns
 
     def _put_meta(self, name: str, data: dict[str, str]) -> None:
         if self._thread is None:
