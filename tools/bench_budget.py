@@ -9,7 +9,13 @@ Baseline in the same invocation: one core for the run's wall time (the figure is
 it), and the goal, <= 10 % of one core with VO at 30 frames/s (so that a computer 5x slower
 still has half a core to spare).
 
-Usage: .venv/bin/python tools/bench_budget.py [--duration S] [--quick]
+OpenCV's thread pool ("native" threads) is shared by the bridge's VO and the simulator's
+camera render in this one process, and counted in full as the bridge's: an upper bound.
+`--split-pool` runs the drive a second time with VO's OpenCV work left out (each frame pair
+rejected at once; the VO dropout limit lifted) and counts the pool's CPU of that run as the
+render's: the total is then printed both ways.
+
+Usage: .venv/bin/python tools/bench_budget.py [--duration S] [--quick] [--split-pool]
 """
 
 from __future__ import annotations
@@ -55,14 +61,30 @@ def _component(thread: str) -> str:
     return f"other ({thread})"
 
 
-def measure(out: Path, duration: float) -> dict:
+POOL = "other (native python)"  # OpenCV's pool threads, by their kernel name
+
+
+def measure(out: Path, duration: float, vo_opencv: bool = True) -> dict:
+    """One real-time drive; `vo_opencv` False: VO's estimate_motion rejects every frame pair
+    at once (no OpenCV work), for the render's share of OpenCV's pool."""
     box: dict = {}
     argv = ["drive", "--realtime", "--duration", f"{duration:g}", "--out", str(out), "--json"]
-    wall, s = run_loops(
-        argv,
-        on_start=lambda: box.setdefault("sampler", ThreadCPU(0.05).start()),
-        on_end=lambda: box.setdefault("cpu", box["sampler"].stop()),
-    )
+    if not vo_opencv:
+        argv = ["--set", "control.safety.vo_max_dropout_s=1000000", *argv]
+    from rover_hil.estimation.visual_odometry import _reject
+    from rover_hil.runtime import vo_worker
+
+    estimate = vo_worker.estimate_motion
+    if not vo_opencv:
+        vo_worker.estimate_motion = lambda *a, **kw: _reject("bench_budget: VO left out", 0)
+    try:
+        wall, s = run_loops(
+            argv,
+            on_start=lambda: box.setdefault("sampler", ThreadCPU(0.05).start()),
+            on_end=lambda: box.setdefault("cpu", box["sampler"].stop()),
+        )
+    finally:
+        vo_worker.estimate_motion = estimate
     box["wall_s"] = wall
     bridge: dict[str, float] = {}
     sim = 0.0
@@ -90,6 +112,11 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="seconds of real-time drive")
     ap.add_argument("--quick", action="store_true", help="a 15 s drive")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
+    ap.add_argument(
+        "--split-pool",
+        action="store_true",
+        help="a second drive without VO's OpenCV work: OpenCV's pool CPU left is the render's",
+    )
     args = ap.parse_args()
     dur = 15.0 if args.quick else args.duration
     _name_notifiers()
@@ -116,6 +143,20 @@ def main() -> int:
         f"[{'ok' if share <= GOAL_SHARE else 'MISSED'}]   (simulator threads, excluded: "
         f"{r['sim_cpu_s'] / wall:.1%})"
     )
+    if args.split_pool:
+        n = measure(tmp / "run-no-vo", dur, vo_opencv=False)
+        render = n["bridge_cpu_s"].get(POOL, 0.0) / n["wall_s"]
+        pool = r["bridge_cpu_s"].get(POOL, 0.0) / wall
+        r["render_pool_share"] = render
+        print(
+            f"OpenCV's pool: {pool:6.2%} of a core; in a second drive without VO's OpenCV work "
+            f"{render:6.2%} (the render's: {n['sensor_cycles']} cycles, VO skipped)"
+        )
+        print(
+            f"bridge total without the render's share of the pool: {share - render:6.2%} of a "
+            f"core, ratio to goal {GOAL_SHARE:.0%}: {(share - render) / GOAL_SHARE:5.2f}  "
+            f"[{'ok' if share - render <= GOAL_SHARE else 'MISSED'}]"
+        )
     if args.json:
         args.json.write_text(json.dumps({**r, "share": share}, indent=1))
     return 0
