@@ -50,6 +50,20 @@ log = logging.getLogger(__name__)
 EDS_PATH = Path(__file__).resolve().parent.parent / "config" / "drives.eds"
 
 
+def build_wheel_tables(cfg: Config, *, seed: int = 0, slope_rad: float = 0.0) -> None:
+    """Make sure the wheel-force tables a SimRig of this configuration loads are in the cache
+    (rover_hil/lut_cache.py), building the missing ones now. For a process that starts later
+    where building is slow or the cache cannot be written: the VM job's firmware-sim, in a
+    guest that runs Python 20x slower on a read-only view of this machine's cache, would
+    otherwise build its table there (about 24 s against 1 s here)."""
+    if cfg.sim.profile == "field":
+        from firmware_sim.field import FieldRig
+
+        FieldRig(cfg, seed, slope_rad=slope_rad)  # its packed table, one table per level
+    else:
+        load_or_build_table(cfg.sim_soil, cfg.rover.wheel, cfg.rover.environment.gravity_m_s2)
+
+
 @dataclass
 class _FaultState:
     spec: FaultSpec

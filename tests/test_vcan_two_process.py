@@ -97,8 +97,16 @@ def _stats_ms(x: np.ndarray) -> str:
 
 def run_job(out: Path) -> dict:
     """Boot the VM with the job; kill it if it overruns the budget derived from F."""
+    from firmware_sim.simulator import build_wheel_tables
+    from rover_hil import config
+    from rover_hil.lut_cache import default_cache_dir
+
+    # The job's firmware-sim (vcan bus, ideal profile: tools/vcan_session.sh) loads one
+    # wheel-force table; the guest sees this machine's cache read-only and would build it at
+    # F times the cost (24 s of guest time at F 22), so it is built here first.
+    build_wheel_tables(config.load(bus="vcan", overrides=["sim.profile=ideal"]))
     host_s = guest_speed.measure()
-    env = dict(os.environ, HOST_S=f"{host_s:.6f}")
+    env = dict(os.environ, HOST_S=f"{host_s:.6f}", ROVER_HIL_CACHE=str(default_cache_dir()))
     env |= {"VIDEO_WIDTH": str(VIDEO[0]), "VIDEO_HEIGHT": str(VIDEO[1])}
     env["VIDEO_FPS"] = f"{VIDEO[2]:g}"
     cmd = [sys.executable, str(VM), "--timeout", str(HANG_GUARD_S * 2), "--rw", str(out)]
@@ -167,6 +175,13 @@ def test_the_limits_of_the_job_are_the_configured_ones_times_the_guest_factor(jo
     assert float(limits["control.safety.vo_max_dropout_s"]) == pytest.approx(
         cfg.control.safety.vo_max_dropout_s * f, rel=1e-5
     )
+
+
+def test_the_guests_simulator_loads_the_wheel_force_table_the_host_built(job) -> None:
+    """run_job builds the table first: firmware-sim in the guest must find it, not build it
+    again at the guest's speed (it logs a warning when it cannot write what it built)."""
+    err = (job["out"] / "sim.err").read_text()
+    assert "wheel-force cache" not in err, _tail(job["out"] / "sim.err")
 
 
 def test_bench_against_firmware_sim_on_vcan0(job, capsys: pytest.CaptureFixture[str]) -> None:

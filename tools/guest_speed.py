@@ -12,12 +12,18 @@ protocol, not timing (docs/vcan.md).
     tools/guest_speed.py measure                # seconds for the workload (best of 3)
     tools/guest_speed.py factor HOST_S          # F: measure here, divide by HOST_S
     tools/guest_speed.py limits F [--config DIR] [--bus PROFILE]   # one --set KEY=VALUE a line
+    tools/guest_speed.py job HOST_S OUT_DIR     # all of it at once, for the VM job (below)
+
+`job` measures F and writes OUT_DIR/limits.txt (as `limits`), OUT_DIR/job-limits.txt (NAME=S
+for each job limit) and last OUT_DIR/factor.txt (F; the host watches for it): one Python
+start in the guest instead of four, each of which costs about a second at F 20.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -102,6 +108,18 @@ def limits(factor: float, config_dir: str | None = None, bus: str = "vcan") -> l
     return out
 
 
+def job_files(host_s: float, out: Path, config_dir: str | None = None, bus: str = "vcan") -> float:
+    """F measured here, and the job's files in `out` (see the module doc); F."""
+    factor = measure() / host_s
+    (out / "limits.txt").write_text("\n".join(limits(factor, config_dir, bus)) + "\n")
+    job = [f"{k}={v * max(1.0, factor):.0f}" for k, v in JOB_LIMITS_S.items()]
+    (out / "job-limits.txt").write_text("\n".join(job) + "\n")
+    tmp = out / "factor.txt.new"
+    tmp.write_text(f"{factor:.3f}\n")
+    os.replace(tmp, out / "factor.txt")  # whole or absent for the host that polls it
+    return factor
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -115,13 +133,20 @@ def main(argv: list[str] | None = None) -> int:
     jo = sub.add_parser("job-limit")
     jo.add_argument("name", choices=sorted(JOB_LIMITS_S))
     jo.add_argument("factor", type=float)
+    jb = sub.add_parser("job")
+    jb.add_argument("host_s", type=float)
+    jb.add_argument("out", type=Path)
+    jb.add_argument("--config", default=None)
+    jb.add_argument("--bus", default="vcan")
     args = ap.parse_args(argv)
+    if args.cmd in ("factor", "job") and not args.host_s > 0:
+        ap.error("HOST_S must be > 0")
     if args.cmd == "measure":
         print(f"{measure():.6f}")
     elif args.cmd == "factor":
-        if not args.host_s > 0:
-            ap.error("HOST_S must be > 0")
         print(f"{measure() / args.host_s:.3f}")
+    elif args.cmd == "job":
+        print(f"{job_files(args.host_s, args.out, args.config, args.bus):.3f}")
     elif args.cmd == "limits":
         print("\n".join(limits(args.factor, args.config, args.bus)))
     else:

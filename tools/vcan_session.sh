@@ -9,9 +9,10 @@
 # Runs inside tools/vcan-vm (tests/test_vcan_two_process.py, `make test-vcan`):
 #     HOST_S=$(tools/guest_speed.py measure) \
 #     tools/vcan-vm --module "vivid ..." --rw OUT --script tools/vcan_session.sh -- OUT [DRIVE_S]
-# Writes into OUT: factor.txt and limits.txt (the guest speed factor and the limits derived
-# from it), sim.out/.err/.rc, bench.json/.err/.rc, camera.json or camera.skip, drive.out (the
-# table)/.err/.rc, run/ (the drive's run directory) and times.txt (guest uptime per phase).
+# Writes into OUT: factor.txt, limits.txt and job-limits.txt (the guest speed factor and the
+# limits derived from it), sim.out/.err/.rc, bench.json/.err/.rc, camera.json or camera.skip,
+# drive.out (the table)/.err/.rc, run/ (the drive's run directory) and times.txt (guest uptime
+# per phase).
 # Exit 0 only if the simulator came up and the bench and the drive exited 0.
 #
 # Every wall-clock limit here is derived from one measured guest speed factor F (guest time
@@ -36,13 +37,14 @@ LINK=/tmp/rover-hil-sim  # config/bus/vcan.yaml sim_link_dir
 stamp() { echo "$1 $(cut -d' ' -f1 /proc/uptime)" >> "$OUT/times.txt"; }
 
 phase_speed() {  # F and the limits derived from it: LIMITS holds "--set K=V ..." for both sides
-    F=$("$BIN/python" tools/guest_speed.py factor "${HOST_S:?HOST_S: the host's workload time}")
-    echo "$F" > "$OUT/factor.txt.new" && mv "$OUT/factor.txt.new" "$OUT/factor.txt"
-    "$BIN/python" tools/guest_speed.py limits "$F" > "$OUT/limits.txt" || return 1
+    # One Python start (about a second each at F 20): factor.txt, limits.txt, job-limits.txt.
+    "$BIN/python" tools/guest_speed.py job "${HOST_S:?HOST_S: the host's workload time}" "$OUT" \
+        > /dev/null || return 1
     LIMITS=""
     while read -r kv; do LIMITS="$LIMITS --set $kv"; done < "$OUT/limits.txt"
-    READY_S=$("$BIN/python" tools/guest_speed.py job-limit ready_s "$F")
-    CAMERA_S=$("$BIN/python" tools/guest_speed.py job-limit camera_s "$F")
+    READY_S=$(sed -n 's/^ready_s=//p' "$OUT/job-limits.txt")
+    CAMERA_S=$(sed -n 's/^camera_s=//p' "$OUT/job-limits.txt")
+    [ -n "$READY_S" ] && [ -n "$CAMERA_S" ] || return 1
     stamp speed
 }
 
@@ -96,8 +98,9 @@ phase_camera() {  # the vivid V4L2 device through V4L2Camera; VIDEO= the device,
         --fps "$VIDEO_FPS" --frames 30 --timeout "$CAMERA_S" \
         > "$OUT/camera.json" 2> "$OUT/camera.err"
     echo $? > "$OUT/camera.rc"
-    VIDEO=$("$BIN/python" -c 'import json,sys; print(json.load(open(sys.argv[1])).get("device",""))' \
-        "$OUT/camera.json" 2>/dev/null)
+    # v4l2_check.py prints one JSON line whose first key is the device (no Python start here:
+    # about a second at F 20).
+    VIDEO=$(sed -n 's/^{"device": "\([^"]*\)".*/\1/p' "$OUT/camera.json" 2>/dev/null)
     stamp camera_done
 }
 
