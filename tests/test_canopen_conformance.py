@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import subprocess
 import sys
 import uuid
@@ -161,12 +162,20 @@ def test_conformance_on_socketcan_vcan0_in_the_vm(
         pytest.skip((check.stdout + check.stderr).strip() or "vcan-vm --check failed silently")
     out = tmp_path / "out"
     out.mkdir()
+    from firmware_sim.simulator import build_wheel_tables
+    from rover_hil import config
+    from rover_hil.lut_cache import default_cache_dir
+
+    # The job's firmware-sim (default profile) finds its tables in this machine's cache,
+    # which the guest sees read-only: built there, each would take 20x its time here.
+    build_wheel_tables(config.load(bus="vcan"))
     r = subprocess.run(
         [sys.executable, str(VM), "--timeout", str(VM_TIMEOUT_S), "--rw", str(out)]
         + ["--script", str(VM_JOB), "--", str(out), str(VM_SCALE)],
         capture_output=True,
         text=True,
         cwd=ROOT,
+        env=dict(os.environ, ROVER_HIL_CACHE=str(default_cache_dir())),
         timeout=VM_TIMEOUT_S + 60,
     )
 
@@ -181,7 +190,7 @@ def test_conformance_on_socketcan_vcan0_in_the_vm(
     )
     assert (out / "conformance.json").exists(), f"exit {r.returncode}\n{r.stderr[-2000:]}\n{diag}"
     rep = json.loads((out / "conformance.json").read_text())
-    assert rep["port"] == "socketcan vcan0" and rep["kernel"] != __import__("os").uname().release
+    assert rep["port"] == "socketcan vcan0" and rep["kernel"] != os.uname().release
     failed = [f"{x['name']}: {x['detail']}" for x in rep["results"] if not x["passed"]]
     assert not failed, "\n".join(failed)
     assert {x["name"] for x in rep["results"]} == {c.name for c in cc.CHECKS}
