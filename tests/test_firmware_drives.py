@@ -281,7 +281,9 @@ def test_steering_rate_and_software_limits(rig: Rig) -> None:
 
 
 def test_master_heartbeat_loss_quick_stops_within_consumer_time(rig: Rig) -> None:
-    timeout_ms = 200
+    # 20 heartbeat intervals: with 200 ms, a busy host that stretched one 50 ms sleep 4x
+    # would expire the consumer between two beats and fail the test.
+    timeout_ms = 1000
     sdo = rig.nodes[4].sdo
     sdo[cia402.CONSUMER_HEARTBEAT][1].raw = (127 << 16) | timeout_ms
     sdo[cia402.ABORT_CONNECTION].raw = 3  # quick stop
@@ -292,7 +294,7 @@ def test_master_heartbeat_loss_quick_stops_within_consumer_time(rig: Rig) -> Non
         last = time.monotonic()
         rig.send(0x77F, b"\x05")
         time.sleep(0.05)
-    emcy = rig.wait_frames(0x84, 1, timeout=2.0)
+    emcy = rig.wait_frames(0x84, 1, timeout=10.0)  # a safety limit, not the expected time
     assert len(emcy) == 1
     code, reg = struct.unpack_from("<HB", emcy[0][2])
     assert code == 0x8130 and reg & 0x10

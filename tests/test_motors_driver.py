@@ -117,23 +117,45 @@ def test_boot_timeout_names_the_missing_nodes() -> None:
     run(body, ["drives.boot_timeout_s=0.3"], before_start=drop, start=False)
 
 
+# Waits for what a thread delivers end on the event, or at this safety limit (only a broken
+# implementation reaches it): a fixed sleep that a busy host's scheduler can outlast made
+# these tests fail at load 12+ on 2 cores.
+EVENT_LIMIT_S = 30.0
+
+
+async def until_event(mc: MotorController, kind: str, node_id: int) -> tuple[float, list]:
+    """Poll the master's events until one of `kind` for `node_id` comes: (monotonic time it
+    was seen, every event drained meanwhile). Fails at EVENT_LIMIT_S."""
+    seen: list = []
+    t_end = time.monotonic() + EVENT_LIMIT_S
+    while time.monotonic() < t_end:
+        seen += mc.drain_events()
+        if any(e.kind == kind and e.node_id == node_id for e in seen):
+            return time.monotonic(), seen
+        await asyncio.sleep(0.02)
+    raise AssertionError(f"no {kind} of node {node_id} within {EVENT_LIMIT_S} s: {seen}")
+
+
 def test_heartbeat_loss_freshness_and_reboot() -> None:
     async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
         await cycles(mc, 2)
         mc.drain_events()
         drives.drop_node(2)
-        fb = await cycles(mc, 3, timeout=0.05)
+        t_drop = time.monotonic()  # node 2's last heartbeat was before this
+        fb = await cycles(mc, 1, timeout=1.0)  # node 2 is still awaited: the whole 1 s
         assert not fb.fresh[2] and fb.fresh[1]  # stale node visible
-        await asyncio.sleep(cfg.drives.heartbeat_timeout_ms / 1000.0 + 0.1)
-        lost = [e for e in mc.drain_events() if e.kind == "heartbeat_lost"]
+        t_lost, events = await until_event(mc, "heartbeat_lost", 2)
+        # Never before the consumer time-out after node 2's last heartbeat, which came at
+        # most one producer period before the drop (a lower bound holds on any host).
+        d = cfg.drives
+        assert t_lost - t_drop >= (d.heartbeat_timeout_ms - d.heartbeat_producer_ms) / 1000.0
+        lost = [e for e in events if e.kind == "heartbeat_lost"]
         assert [e.node_id for e in lost] == [2] and "node 2" in lost[0].detail
         t0 = time.monotonic()
-        fb = await cycles(mc, 1, timeout=1.0)  # node 2 no longer awaited
-        assert time.monotonic() - t0 < 0.5 and not fb.fresh[2] and fb.fresh[3]
+        fb = await cycles(mc, 1, timeout=10.0)  # node 2 no longer awaited: not the 10 s
+        assert time.monotonic() - t0 < 5.0 and not fb.fresh[2] and fb.fresh[3]
         drives.revive_node(2)
-        await asyncio.sleep(0.1)
-        kinds = [(e.kind, e.node_id) for e in mc.drain_events()]
-        assert ("boot_up", 2) in kinds  # a fatal event for the run (the supervisor)
+        await until_event(mc, "boot_up", 2)  # a fatal event for the run (the supervisor)
 
     run(body)
 
@@ -180,7 +202,17 @@ def test_master_heartbeat_loss_makes_the_drives_quick_stop() -> None:
         await asyncio.sleep(2 * cfg.drives.master_heartbeat_ms / 1000.0)
         mc.drain_events()
         mc.suspend_heartbeat()
-        await asyncio.sleep(cfg.drives.heartbeat_timeout_ms / 1000.0 + 0.2)
+        t_stop = time.monotonic()
+        # SYNC goes on (the loop's) until every drive has reacted, or the safety limit.
+        fb = await cycles(mc, 1)
+        while set(fb.state.values()) != {"SWITCH ON DISABLED"}:
+            assert time.monotonic() - t_stop < EVENT_LIMIT_S, fb.state
+            await asyncio.sleep(0.02)
+            fb = await cycles(mc, 1)
+        # Not before the consumer time-out after the master's last heartbeat, which came at
+        # most one heartbeat period before t_stop.
+        d = cfg.drives
+        assert time.monotonic() - t_stop >= (d.heartbeat_timeout_ms - d.master_heartbeat_ms) / 1e3
         fb = await cycles(mc, 20)
         # 0x605A = 2: after the quick stop ramp every drive is in SWITCH ON DISABLED, where
         # no stale "enable operation" can restart it.
