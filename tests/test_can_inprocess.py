@@ -329,12 +329,8 @@ def test_on_pythons_virtual_bus_a_run_is_bit_for_bit_the_recorded_one(tmp_path: 
     """The ideal reference was recorded on python-can's virtual bus (a receive thread per
     bus); the sim profile's inprocess bus (dispatch in the sender's thread) reproduces it in
     tests/test_ideal_reference.py. The other way round: on virtual a case still does."""
-    import contextlib
     import importlib.util
-    import io
     import json
-
-    from rover_hil.cli import main
 
     root = Path(__file__).resolve().parent.parent
     spec = importlib.util.spec_from_file_location(
@@ -342,17 +338,12 @@ def test_on_pythons_virtual_bus_a_run_is_bit_for_bit_the_recorded_one(tmp_path: 
     )
     ref = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(ref)  # type: ignore[union-attr]
+    if ref.unreproducible():
+        pytest.skip(ref.unreproducible())
     name = "none-10deg"
-    args = ref.CASES[name]
-    out = tmp_path / name
-    argv = ["--set", "bus.interface=virtual", "drive", "--out", str(out), "--json"]
-    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        code = main([*argv, *ref.COMMON, *args])
-    assert "interface: virtual," in (out / "config.yaml").read_text()  # the run's own config
-    summary = json.loads((out / "summary.json").read_text())
-    got = {"args": args, "exit_code": code, "figures": ref._figures(summary)}
-    for key, a in ref._series(out).items():
-        got[key] = {"shape": list(a.shape), "sha256": ref._digest(a), "samples": []}
+    # On the recorded OpenBLAS kernels, in a child process (tools/ideal_reference.py).
+    got = ref.run_cases({name: ref.CASES[name]}, ["--set", "bus.interface=virtual"])[name]
+    assert "interface: virtual," in got["config_yaml"]  # the run's own config
     want = json.loads(ref.GOLDEN.read_text())[name]
     assert ref.compare(name, want, got) == []
 

@@ -14,13 +14,29 @@ ideal_reference = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(ideal_reference)
 
 
+# Only a CPU without the AVX-512 of OpenBLAS's recorded kernels cannot reproduce the bits
+# (tools/ideal_reference.py); the reason is the skip's.
+needs_recorded_kernels = pytest.mark.skipif(
+    bool(ideal_reference.unreproducible()), reason=ideal_reference.unreproducible() or "-"
+)
+
+
+@needs_recorded_kernels
 def test_short_ideal_runs_are_bit_for_bit_the_recorded_ones() -> None:
     assert ideal_reference.check() == []
 
 
 @pytest.mark.full
+@needs_recorded_kernels
 def test_the_main_job_on_the_ideal_simulator_is_bit_for_bit_the_recorded_one() -> None:
     assert ideal_reference.check(list(ideal_reference.FULL_CASES), full=True) == []
+
+
+def test_a_failing_child_run_is_an_error_with_its_reason() -> None:
+    """The cases run in a child process (on OpenBLAS's recorded kernels); if it fails, the
+    check fails with the child's own message, never with a partial record."""
+    with pytest.raises(RuntimeError, match="unknown cases: no-such-case"):
+        ideal_reference.run_cases({"no-such-case": []})
 
 
 def test_a_changed_signal_is_reported_with_where_it_parts() -> None:

@@ -14,6 +14,14 @@ digest per signal (plus a few samples, so that a mismatch says where the runs pa
 alter the ideal simulator, which an issue must ask for); `--check` (the default) runs the
 cases again and reports every signal that differs. tests/test_ideal_reference.py calls
 `check()`; `make test-full` also runs the full-length case.
+
+The bits depend on the machine in one place: numpy's matmul runs in OpenBLAS, which picks
+its kernels by CPU at load time, and their last bits differ (on an AMD EPYC, OpenBLAS's
+default Zen kernels gave other last bits in the truth from the first sample; the ideal
+simulator's sensors quantize them away, so the estimator's input was still the same). The
+reference was recorded with OpenBLAS's SkylakeX kernels (an Intel Xeon with AVX-512), so
+the cases always run in a child process with OPENBLAS_CORETYPE=SkylakeX, on any CPU that has
+the AVX-512 those kernels use; on one without, `unreproducible()` says why.
 """
 
 from __future__ import annotations
@@ -23,6 +31,8 @@ import contextlib
 import hashlib
 import io
 import json
+import os
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -71,6 +81,30 @@ FULL_CASES: dict[str, list[str]] = {
 }
 
 SAMPLE_EVERY = 50  # one sample in this many kept beside each digest (1 s of sensor cycles)
+
+# OpenBLAS's kernels the reference was recorded with (see the module doc), and the CPU flags
+# they need (OpenBLAS falls back to other kernels without them).
+RECORDED_BLAS_CORE = "SkylakeX"
+BLAS_CORE_CPU_FLAGS = ("avx512f", "avx512cd", "avx512bw", "avx512dq", "avx512vl")
+
+
+def unreproducible() -> str:
+    """Why this machine cannot reproduce the recorded bits ('' if it can)."""
+    try:
+        flags = next(
+            set(line.split(":", 1)[1].split())
+            for line in Path("/proc/cpuinfo").read_text().splitlines()
+            if line.startswith("flags")
+        )
+    except (OSError, StopIteration):
+        return "no /proc/cpuinfo flags to tell whether OpenBLAS's recorded kernels can run"
+    missing = [f for f in BLAS_CORE_CPU_FLAGS if f not in flags]
+    if missing:
+        return (
+            f"the reference was recorded with OpenBLAS's {RECORDED_BLAS_CORE} kernels, which "
+            f"need {', '.join(missing)}: this CPU lacks them"
+        )
+    return ""
 
 
 def _series(run_dir: Path) -> dict[str, np.ndarray]:
@@ -132,15 +166,24 @@ def _figures(summary: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def run_case(name: str, args: list[str], workdir: Path) -> dict[str, Any]:
-    """One case: drive it, reduce its signals to digests and samples."""
+def run_case(
+    name: str,
+    args: list[str],
+    workdir: Path,
+    global_args: list[str] = (),  # type: ignore[assignment]
+) -> dict[str, Any]:
+    """One case in this process: drive it, reduce its signals to digests and samples.
+    `global_args` go before `drive` (e.g. --set bus.interface=virtual); the record's
+    `config_yaml` is the run's own config.yaml, for a caller that checks what ran."""
     from rover_hil.cli import main
 
     out = workdir / name
+    argv = [*global_args, "drive", "--out", str(out), "--json", *COMMON, *args]
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        code = main(["drive", "--out", str(out), "--json", *COMMON, *args])
+        code = main(argv)
     summary = json.loads((out / "summary.json").read_text())
     record: dict[str, Any] = {"args": args, "exit_code": code, "figures": _figures(summary)}
+    record["config_yaml"] = (out / "config.yaml").read_text()
     for key, a in _series(out).items():
         record[key] = {
             "shape": list(a.shape),
@@ -150,9 +193,25 @@ def run_case(name: str, args: list[str], workdir: Path) -> dict[str, Any]:
     return record
 
 
-def run_cases(cases: dict[str, list[str]]) -> dict[str, Any]:
+def run_cases(
+    cases: dict[str, list[str]],
+    global_args: list[str] = (),  # type: ignore[assignment]
+) -> dict[str, Any]:
+    """The cases' records, run in a child process on OpenBLAS's recorded kernels."""
     with tempfile.TemporaryDirectory(prefix="ideal-ref-") as tmp:
-        return {name: run_case(name, args, Path(tmp)) for name, args in cases.items()}
+        result = Path(tmp) / "records.json"
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--records-to", str(result)]
+        cmd += [f"--global-arg={a}" for a in global_args]
+        env = dict(os.environ, OPENBLAS_CORETYPE=RECORDED_BLAS_CORE)
+        p = subprocess.run([*cmd, *cases], env=env, cwd=ROOT, capture_output=True, text=True)
+        if p.returncode != 0:
+            raise RuntimeError(f"ideal reference child failed ({p.returncode}): {p.stderr[-2000:]}")
+        return json.loads(result.read_text())
+
+
+def _run_cases_here(cases: dict[str, list[str]], global_args: list[str]) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory(prefix="ideal-ref-") as tmp:
+        return {name: run_case(name, args, Path(tmp), global_args) for name, args in cases.items()}
 
 
 def compare(name: str, want: dict[str, Any], got: dict[str, Any]) -> list[str]:
@@ -185,13 +244,18 @@ def compare(name: str, want: dict[str, Any], got: dict[str, Any]) -> list[str]:
     return diffs
 
 
-def check(names: list[str] | None = None, full: bool = False) -> list[str]:
-    """Run the recorded cases again; the list of differences (empty: bit for bit the same)."""
+def check(
+    names: list[str] | None = None,
+    full: bool = False,
+    global_args: list[str] = (),  # type: ignore[assignment]
+) -> list[str]:
+    """Run the recorded cases again; the list of differences (empty: bit for bit the same).
+    `global_args`: see run_case (the records' other fields must still be the recorded ones)."""
     golden = json.loads(GOLDEN.read_text())
     cases = {**CASES, **(FULL_CASES if full else {})}
     if names:
         cases = {n: a for n, a in cases.items() if n in names}
-    got = run_cases(cases)
+    got = run_cases(cases, list(global_args))
     diffs = []
     for name in cases:
         if name not in golden:
@@ -206,13 +270,31 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--write", action="store_true", help="record the reference (see docstring)")
     ap.add_argument("--full", action="store_true", help="also the full-path case (slow)")
     ap.add_argument("cases", nargs="*", help="only these cases")
+    # The child of run_cases: the named cases' records into this file, run in this process.
+    ap.add_argument("--records-to", type=Path, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--global-arg", action="append", default=[], help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.records_to is not None:
+        every = {**CASES, **FULL_CASES}
+        unknown = [n for n in args.cases if n not in every]
+        if unknown:
+            ap.error(f"unknown cases: {', '.join(unknown)}")
+        records = _run_cases_here({n: every[n] for n in args.cases}, args.global_arg)
+        args.records_to.write_text(json.dumps(records))
+        return 0
+    why = unreproducible()
+    if why:
+        print(f"ideal reference: cannot be checked here: {why}", file=sys.stderr)
+        return 2
     if args.write:
         cases = {**CASES, **FULL_CASES}
         if args.cases:
             cases = {n: a for n, a in cases.items() if n in args.cases}
         golden = json.loads(GOLDEN.read_text()) if GOLDEN.exists() else {}
-        golden.update(run_cases(cases))
+        records = run_cases(cases)
+        golden.update(
+            {n: {k: v for k, v in r.items() if k != "config_yaml"} for n, r in records.items()}
+        )
         GOLDEN.parent.mkdir(parents=True, exist_ok=True)
         GOLDEN.write_text(json.dumps(golden, indent=1, sort_keys=True) + "\n")
         print(f"recorded {len(cases)} cases in {GOLDEN.relative_to(ROOT)}")
