@@ -105,7 +105,7 @@ def run_job(out: Path) -> dict:
     # wheel-force table; the guest sees this machine's cache read-only and would build it at
     # F times the cost (24 s of guest time at F 22), so it is built here first.
     build_wheel_tables(config.load(bus="vcan", overrides=["sim.profile=ideal"]))
-    host_s = guest_speed.measure()
+    host_s = guest_speed.measure_host()
     env = dict(os.environ, HOST_S=f"{host_s:.6f}", ROVER_HIL_CACHE=str(default_cache_dir()))
     env |= {"VIDEO_WIDTH": str(VIDEO[0]), "VIDEO_HEIGHT": str(VIDEO[1])}
     env["VIDEO_FPS"] = f"{VIDEO[2]:g}"

@@ -4,12 +4,14 @@
 Python under qemu's software emulation runs tens of times slower than on the host (30-50x
 measured, and it follows the host's load), so a wall-clock limit tuned for the rover (a
 0.3 s heartbeat timeout, a 2 s VO silence) says nothing about the code in the guest. The VM
-job therefore measures one factor, F = guest time / host time of the same fixed workload
-(`measure`, run on the host just before the VM and again in the guest), and scales every
+job therefore measures one factor, F = guest wall time / host CPU time of the same fixed
+workload (`measure-host` on the host just before the VM, `measure` in the guest: F then
+follows the load on the guest, not a load spike on the host), and scales every
 wall-clock limit of the configuration by it (`limits F`): the job checks function and
 protocol, not timing (docs/vcan.md).
 
-    tools/guest_speed.py measure                # seconds for the workload (best of 3)
+    tools/guest_speed.py measure                # seconds for the workload (best of 3, wall)
+    tools/guest_speed.py measure-host           # the same in thread CPU time (the host's)
     tools/guest_speed.py factor HOST_S          # F: measure here, divide by HOST_S
     tools/guest_speed.py limits F [--config DIR] [--bus PROFILE]   # one --set KEY=VALUE a line
     tools/guest_speed.py job HOST_S OUT_DIR     # all of it at once, for the VM job (below)
@@ -66,10 +68,10 @@ JOB_LIMITS_S: dict[str, float] = {
 HEARTBEAT_MS_MAX = 65535  # 0x1016 carries 16 bits of milliseconds
 
 
-def workload() -> float:
+def workload(clock=time.perf_counter) -> float:  # noqa: ANN001 (a time function)
     """A fixed mix of what the bridge's Python does (object churn, float maths, dicts);
-    seconds it took."""
-    t0 = time.perf_counter()
+    seconds it took on `clock`."""
+    t0 = clock()
     acc = 0.0
     d: dict[int, float] = {}
     for i in range(200_000):
@@ -78,11 +80,21 @@ def workload() -> float:
         d[i & 1023] = acc
         if i % 7 == 0:
             acc = acc / (1.0 + abs(x))
-    return time.perf_counter() - t0
+    return clock() - t0
 
 
 def measure(reps: int = 3) -> float:
+    """The guest's figure: wall time, so that F includes what the host's load takes from the
+    guest right now."""
     return min(workload() for _ in range(reps))
+
+
+def measure_host(reps: int = 3) -> float:
+    """The host's figure (HOST_S): this thread's CPU time, which the host's load does not
+    inflate. On wall time, a host measured in a load spike (the suite's other worker starting
+    beside the VM job, load 11) gave F 7.8 instead of 20-30, and the job's limits, scaled by
+    that F, were too short for the guest: it overran."""
+    return min(workload(time.thread_time) for _ in range(reps))
 
 
 def limits(factor: float, config_dir: str | None = None, bus: str = "vcan") -> list[str]:
@@ -124,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     sub.add_parser("measure")
+    sub.add_parser("measure-host")
     fa = sub.add_parser("factor")
     fa.add_argument("host_s", type=float)
     li = sub.add_parser("limits")
@@ -143,6 +156,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("HOST_S must be > 0")
     if args.cmd == "measure":
         print(f"{measure():.6f}")
+    elif args.cmd == "measure-host":
+        print(f"{measure_host():.6f}")
     elif args.cmd == "factor":
         print(f"{measure() / args.host_s:.3f}")
     elif args.cmd == "job":

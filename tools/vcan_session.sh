@@ -7,7 +7,7 @@
 # driver, opened by V4L2Camera through OpenCV's V4L2 backend. The drive prints its table
 # (no --json).
 # Runs inside tools/vcan-vm (tests/test_vcan_two_process.py, `make test-vcan`):
-#     HOST_S=$(tools/guest_speed.py measure) \
+#     HOST_S=$(tools/guest_speed.py measure-host) \
 #     tools/vcan-vm --module "vivid ..." --rw OUT --script tools/vcan_session.sh -- OUT [DRIVE_S]
 # Writes into OUT: factor.txt, limits.txt and job-limits.txt (the guest speed factor and the
 # limits derived from it), sim.out/.err/.rc, bench.json/.err/.rc, camera.json or camera.skip,
