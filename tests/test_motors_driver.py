@@ -352,3 +352,31 @@ def test_foreign_frames_never_reach_canopen_and_are_counted() -> None:
         assert not {"boot_up", "emcy", "state", "fault"} & set(kinds)
 
     run(body)
+
+
+def test_the_watchdog_alone_finds_a_lost_heartbeat() -> None:
+    """Nothing calls sync() or drain_events() (which check too): the watchdog's timer must
+    still find the loss, within the consumer time-out plus its period and slack."""
+
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
+        await cycles(mc, 2)
+        mc.drain_events()
+        drives.drop_node(3)
+        t_end = time.monotonic() + EVENT_LIMIT_S
+        while time.monotonic() < t_end:
+            if any(e.kind == "heartbeat_lost" and e.node_id == 3 for e in list(mc._events)):
+                return
+            await asyncio.sleep(0.02)
+        raise AssertionError(f"no heartbeat_lost of node 3 within {EVENT_LIMIT_S} s")
+
+    run(body)
+
+
+def test_wait_received_is_for_a_lockstep_master_only() -> None:
+    """A real-time master does not count received frames (no lock per frame for it)."""
+
+    async def body(mc: MotorController, drives: MotorNodes, cfg: config.Config) -> None:
+        with pytest.raises(RuntimeError, match="lockstep"):
+            await mc.wait_received(1, 0.1)
+
+    run(body, start=False)

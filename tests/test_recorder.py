@@ -421,3 +421,18 @@ def test_close_wakes_the_writer_instead_of_waiting_out_its_drain_interval(
     assert [m["k"] for m in read_run(tmp_path / "run").topics["/my/debug"].messages] == list(
         range(100)
     )
+
+
+def test_messages_of_one_cycle_share_their_log_time_and_a_bad_time_is_rejected(
+    tmp_path: Path,
+) -> None:
+    rec = RunRecorder(tmp_path / "run")
+    rec.log("/x", 1.0, {"a": 1})
+    rec.log("/x", 1.0, {"a": 2})
+    rec.log("/x", np.zeros(2), {"a": 3})  # not a time: counted, not raised
+    rec.log("/x", 2.0, {"a": 4})
+    rec.close()
+    assert rec.rejected == 1
+    t = read_run(tmp_path / "run").topics["/x"].t_s
+    assert [m["a"] for m in read_run(tmp_path / "run").topics["/x"].messages] == [1, 2, 4]
+    assert t[0] == t[1] and t[2] - t[0] == pytest.approx(1.0)

@@ -84,3 +84,27 @@ def test_the_scheduler_sleeps_on_a_timerfd_with_the_real_clock_only(monkeypatch)
 
     asyncio.run(loops.RealtimeScheduler([loops.Loop("x", 0.01, step)], clock=fake_clock).run(0.05))
     assert opened == []
+
+
+def test_the_timerfd_is_watched_once_across_sleeps_and_no_longer_after_close() -> None:
+    timer = open_timer()
+    assert timer is not None
+
+    async def run() -> tuple[int, bool]:
+        loop = asyncio.get_running_loop()
+        added = []
+        add_reader = loop.add_reader
+
+        def counting(fd, cb, *args):  # noqa: ANN001, ANN202
+            added.append(fd)
+            return add_reader(fd, cb, *args)
+
+        loop.add_reader = counting  # type: ignore[method-assign]
+        fd = timer.fd
+        for _ in range(5):
+            await timer.sleep_until(time.monotonic() + 0.002)
+        timer.close()
+        return len(added), loop.remove_reader(fd)  # False: close() had removed it
+
+    n_added, still_watched = asyncio.run(run())
+    assert n_added == 1 and not still_watched
