@@ -70,8 +70,7 @@ def _run_worker(vo_kwargs: dict, frames: list, gyro_rate: float | None = None) -
         for img, ts in frames:
             if gyro_rate is not None:
                 vo.feed_gyro(gyro_rate)
-            f = cam.push(img, ts)
-            vo.release(f.seq)
+            cam.push(img, ts)
             await vo.caught_up(5.0)
         await vo.stop()
         return vo
@@ -119,25 +118,27 @@ def test_the_gyro_fed_by_the_sensor_loop_gates_each_increment() -> None:
     assert len(reasons) == 2 and all("disagrees with gyro" in r for r in reasons)
 
 
-def test_gated_worker_waits_for_the_sensor_loops_release() -> None:
-    """Lockstep: a frame is processed only once the sensor loop has fed that cycle's gyro
-    and released it, so the gyro a frame is judged by does not depend on thread timing."""
+def test_lockstep_frames_are_processed_by_the_sensor_step_after_its_gyro() -> None:
+    """Lockstep: no worker task; a frame is processed only when the sensor step calls
+    process_delivered() (after feeding that cycle's gyro), so the gyro a frame is judged by
+    does not depend on thread timing; a frame already processed is not processed again."""
     cam = InProcessCamera()
     cam.start()
     frames = _sand(2, 0.0005)
 
     async def main() -> list:
-        vo = VOWorker(cam, 0.2, shape=(240, 320), params=config.load().sensors.vo, gated=True)
+        vo = VOWorker(cam, 0.2, shape=(240, 320), params=config.load().sensors.vo, lockstep=True)
         vo.start()
+        assert vo._task is None
         first = cam.push(*frames[0])
-        vo.release(first.seq)
-        await vo.caught_up(5.0)
+        vo.process_delivered()
         second = cam.push(*frames[1])
-        await asyncio.sleep(0.3)
-        assert vo.processed_seq == first.seq  # the second frame waits for its release
+        await asyncio.sleep(0.05)
+        assert vo.processed_seq == first.seq  # the second frame waits for the sensor step
         vo.feed_gyro(math.radians(20))
-        vo.release(second.seq)
-        await vo.caught_up(5.0)
+        vo.process_delivered()
+        assert vo.processed_seq == second.seq
+        vo.process_delivered()  # nothing new
         await vo.stop()
         return vo.take()
 

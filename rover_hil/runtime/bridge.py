@@ -131,7 +131,7 @@ class Bridge:
                 on_frame,
                 shape=(cam.height_px, cam.width_px),
                 params=cfg.sensors.vo,
-                gated=self.lockstep,
+                lockstep=self.lockstep,
             )
             if io.camera
             else None
@@ -172,12 +172,8 @@ class Bridge:
             if gyro_s is not None:
                 self.vo.feed_gyro(gyro_s.yaw_rate_rad_s)
             if self.lockstep:
-                latest = self.io.camera.latest()
-                if latest is not None:
-                    self.vo.release(latest.seq)
                 # Deterministic only if every frame is processed before the cycle goes on.
-                if not await self.vo.caught_up(safety.lockstep_stall_limit_s):
-                    self._lockstep_stall("visual odometry did not process the cycle's frames")
+                self.vo.process_delivered()
             vo_items = self.vo.take()
         for kind, node, detail in self._drain_motor_events():
             sup.motor_event(t, kind, node, detail)

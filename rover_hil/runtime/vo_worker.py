@@ -1,6 +1,7 @@
 """Visual odometry off the loops: the camera's frames, pair by pair, through
 rover_hil.estimation.visual_odometry.estimate_motion in a worker thread (OpenCV releases the
-GIL); the sensor loop takes the increments each cycle (rover_hil/runtime/bridge.py)."""
+GIL); the sensor loop takes the increments each cycle (rover_hil/runtime/bridge.py). In
+lockstep the sensor step runs each frame's estimate itself: it waits for it anyway."""
 
 from __future__ import annotations
 
@@ -26,9 +27,9 @@ class VOWorker:
     Each pair of frames goes to estimate_motion with the VO parameters (config/sensors.yaml
     vo:), the frame interval from the camera's own timestamps (speed and yaw-rate gates)
     and the gyro's yaw over it (gyro-agreement gate): the mean of the gyro rates the sensor
-    loop fed since the previous frame, times the interval. `gated` (lockstep): a frame waits
-    until the sensor loop has fed that cycle's gyro sample and released the frame, so the
-    gyro a frame is judged by does not depend on thread timing."""
+    loop fed since the previous frame, times the interval. `lockstep`: no worker task; the
+    sensor step processes each cycle's frame itself (process_delivered) once it has fed that
+    cycle's gyro sample, so the gyro a frame is judged by does not depend on thread timing."""
 
     def __init__(
         self,
@@ -37,19 +38,17 @@ class VOWorker:
         on_frame: Callable[[Any], None] | None = None,
         shape: tuple[int, int] | None = None,
         params: VOParams | None = None,
-        gated: bool = False,
+        lockstep: bool = False,
     ) -> None:
         self.camera = camera
         self.on_frame = on_frame
         self.shape = shape  # (height, width) frames must have; None: any
         self.params = params
-        self.gated = gated
+        self.lockstep = lockstep
         self.bad_frames = 0
         self.bad_frame_reasons: dict[str, int] = {}
         self.mm_per_px = mm_per_px
         self._gyro_rates: list[float] = []
-        self._released = -1
-        self._release = asyncio.Event()
         self.results: list[tuple[float, float, VOEstimate]] = []  # (frame time, span, estimate)
         self.processed_seq = -1
         self.exec_ms: list[float] = []
@@ -61,17 +60,12 @@ class VOWorker:
         self._progress = ThreadWaiters(threading.Lock())
 
     def start(self) -> None:
-        self._task = asyncio.create_task(self._run())
+        if not self.lockstep:  # in lockstep the sensor step calls process_delivered()
+            self._task = asyncio.create_task(self._run())
 
     def feed_gyro(self, yaw_rate_rad_s: float) -> None:
         """A new gyro sample of the sensor loop (raw rate, rad/s)."""
         self._gyro_rates.append(float(yaw_rate_rad_s))
-
-    def release(self, seq: int) -> None:
-        """Gated mode: frames up to `seq` may be processed now."""
-        if seq > self._released:
-            self._released = seq
-            self._release.set()
 
     def _gyro_dyaw(self, span_s: float) -> float | None:
         rates, self._gyro_rates = self._gyro_rates, []
@@ -91,47 +85,75 @@ class VOWorker:
             frame = await self.camera.wait_newer(self.processed_seq, 0.5)
             if frame is None:
                 continue
-            while self.gated and self._released < frame.seq:
-                self._release.clear()
-                await self._release.wait()
-            bad = self._check(frame.image)
-            if bad:
-                # Counted and skipped; the next good frame restarts the chain (VO goes
-                # stale meanwhile and the supervisor's VO rows decide).
-                self.bad_frames += 1
-                self.bad_frame_reasons[bad] = self.bad_frame_reasons.get(bad, 0) + 1
-                if self.bad_frames == 1:
-                    log.warning("camera frame %d rejected: %s", frame.seq, bad)
-                self._prev = None
-                self._gyro_rates = []
-                self.processed_seq = frame.seq
-                self._progress.wake_all()
+            pair = self._begin(frame)
+            if pair is None:
                 continue
-            if self.on_frame is not None:
-                self.on_frame(frame)
-            if self._prev is not None:
-                span = frame.timestamp_s - self._prev.timestamp_s
-                gyro = self._gyro_dyaw(span)
-                w0 = time.perf_counter()
-                est = await loop.run_in_executor(
-                    None,
-                    estimate_motion,
-                    self._prev.image,
-                    frame.image,
-                    self.mm_per_px,
-                    self.params,
-                    gyro,
-                    span if span > 0 else None,
-                )
-                self.exec_ms.append((time.perf_counter() - w0) * 1e3)
-                if not est.ok:
-                    self.rejected += 1
-                self.results.append((frame.timestamp_s, span, est))
-            else:
-                self._gyro_rates = []
+            span, args = pair
+            w0 = time.perf_counter()
+            est = await loop.run_in_executor(None, estimate_motion, *args)
+            self._end(frame, span, est, w0)
+
+    def process_delivered(self) -> None:
+        """Lockstep: the camera's newest frame, if not processed yet, processed here and now
+        (the sensor step calls it once it has fed that cycle's gyro). In lockstep nothing
+        else may run until the frame is processed, so handing it to an executor thread
+        buys no overlap, only two thread hand-offs per frame (docs/PERFORMANCE.md, "Round 3:
+        VO in lockstep")."""
+        frame = self.camera.latest()
+        if frame is None or frame.seq <= self.processed_seq:
+            return
+        pair = self._begin(frame)
+        if pair is not None:
+            span, args = pair
+            w0 = time.perf_counter()
+            self._end(frame, span, estimate_motion(*args), w0)
+
+    def _begin(self, frame: Any) -> tuple[float, tuple] | None:
+        """A new frame: checked, recorded; the interval to the previous frame and
+        estimate_motion's arguments for the pair, or None if there is nothing to estimate (bad frame, first of a chain: those
+        are dealt with here)."""
+        bad = self._check(frame.image)
+        if bad:
+            # Counted and skipped; the next good frame restarts the chain (VO goes
+            # stale meanwhile and the supervisor's VO rows decide).
+            self.bad_frames += 1
+            self.bad_frame_reasons[bad] = self.bad_frame_reasons.get(bad, 0) + 1
+            if self.bad_frames == 1:
+                log.warning("camera frame %d rejected: %s", frame.seq, bad)
+            self._prev = None
+            self._gyro_rates = []
+            self._done(frame.seq)
+            return None
+        if self.on_frame is not None:
+            self.on_frame(frame)
+        if self._prev is None:
+            self._gyro_rates = []
             self._prev = frame
-            self.processed_seq = frame.seq
-            self._progress.wake_all()
+            self._done(frame.seq)
+            return None
+        span = frame.timestamp_s - self._prev.timestamp_s
+        gyro = self._gyro_dyaw(span)
+        return span, (
+            self._prev.image,
+            frame.image,
+            self.mm_per_px,
+            self.params,
+            gyro,
+            span if span > 0 else None,
+        )
+
+    def _end(self, frame: Any, span: float, est: VOEstimate, w0: float) -> None:
+        """The estimate of the pair _begin made (w0: when it was started, perf_counter)."""
+        self.exec_ms.append((time.perf_counter() - w0) * 1e3)
+        if not est.ok:
+            self.rejected += 1
+        self.results.append((frame.timestamp_s, span, est))
+        self._prev = frame
+        self._done(frame.seq)
+
+    def _done(self, seq: int) -> None:
+        self.processed_seq = seq
+        self._progress.wake_all()
 
     def _check(self, image: Any) -> str:
         """Why a frame cannot be used ('' if it can): wrong type, size or channels."""
@@ -146,8 +168,8 @@ class VOWorker:
         return ""
 
     async def caught_up(self, limit_s: float) -> bool:
-        """Lockstep only: wait until every frame the camera has delivered is processed;
-        False if that has not happened after `limit_s` (a safety limit) or the worker ended."""
+        """The worker task (not lockstep): wait until every frame the camera has delivered
+        is processed; False if that has not happened after `limit_s` or the worker ended."""
 
         def check() -> Any:
             latest = self.camera.latest()
