@@ -21,6 +21,7 @@ Pure: no I/O, no clock, no state; same inputs, same answer.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -68,6 +69,15 @@ def grid_points(width: int, height: int, params: VOParams) -> np.ndarray:
     ys = np.linspace(m * (height - 1), (1 - m) * (height - 1), params.grid_rows)
     gx, gy = np.meshgrid(xs, ys)
     return np.stack([gx.ravel(), gy.ravel()], axis=-1).astype(np.float32).reshape(-1, 1, 2)
+
+
+@functools.lru_cache(maxsize=8)
+def _grid(width: int, height: int, params: VOParams) -> np.ndarray:
+    """grid_points, made once per image size and parameters (it was ~5 % of a frame pair's
+    time): read-only, as every call shares it."""
+    pts = grid_points(width, height, params)
+    pts.setflags(write=False)
+    return pts
 
 
 def _check_image(name: str, img: np.ndarray) -> None:
@@ -125,7 +135,7 @@ def estimate_motion(
         raise ValueError(f"estimate_motion: dt_s must be > 0 (got {dt_s})")
     h, w = prev.shape
     centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0], dtype=np.float64)
-    pts = grid_points(w, h, p)
+    pts = _grid(w, h, p)
     n = len(pts)
 
     flags = cv2.OPTFLOW_LK_GET_MIN_EIGENVALS
