@@ -371,7 +371,11 @@ class CameraRenderer:
             contrast *= sim.low_texture_contrast
             if sim.low_texture_blur_px > 0:
                 f = cv2.GaussianBlur(f, (0, 0), sim.low_texture_blur_px)
-        f = sim.mean_dn + contrast * (f - sim.mean_dn)
+        # In place, the same float32 operations as mean + contrast * (f - mean): a fresh
+        # full-frame temporary per operation costs its page faults.
+        f -= sim.mean_dn
+        f *= contrast
+        f += sim.mean_dn
         # Optics: the point spread and the defocus blur circle (diameter d, sd d / 4 for a
         # uniform disc), added as Gaussians.
         d = e.defocus_px_per_m * abs(dh)
@@ -384,7 +388,8 @@ class CameraRenderer:
         f *= lighting
         if noise is not None:
             f += noise
-        return np.clip(f + 0.5, 0, 255).astype(np.uint8)
+        f += 0.5
+        return np.clip(f, 0, 255, out=f).astype(np.uint8)
 
     def _vignetting(self) -> np.ndarray:
         """Relative illumination, 1 at the centre, 1 - vignetting in the corners (r^2 law)."""
