@@ -97,8 +97,8 @@ class VOWorker:
         """Lockstep: the camera's newest frame, if not processed yet, processed here and now
         (the sensor step calls it once it has fed that cycle's gyro). In lockstep nothing
         else may run until the frame is processed, so handing it to an executor thread
-        buys no overlap, only two thread hand-offs per frame (docs/PERFORMANCE.md, "Round 3:
-        VO in lockstep")."""
+        buys no overlap, only thread hand-offs (docs/PERFORMANCE.md, "Round 3: VO in
+        lockstep")."""
         frame = self.camera.latest()
         if frame is None or frame.seq <= self.processed_seq:
             return
@@ -110,8 +110,8 @@ class VOWorker:
 
     def _begin(self, frame: Any) -> tuple[float, tuple] | None:
         """A new frame: checked, recorded; the interval to the previous frame and
-        estimate_motion's arguments for the pair, or None if there is nothing to estimate (bad frame, first of a chain: those
-        are dealt with here)."""
+        estimate_motion's arguments for the pair, or None if there is nothing to estimate
+        (a bad frame, the first of a chain: those are dealt with here)."""
         bad = self._check(frame.image)
         if bad:
             # Counted and skipped; the next good frame restarts the chain (VO goes
