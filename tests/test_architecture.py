@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import functools
 import gc
 import inspect
 import re
@@ -31,7 +32,8 @@ IMPURE_MODULES = {
 }
 
 
-def _imports(path: Path) -> set[str]:
+@functools.cache  # each check walks the closure of every file: parse each file once
+def _imports(path: Path) -> frozenset[str]:
     """The modules a file imports when it runs (imports under `if TYPE_CHECKING:` excluded);
     `from pkg import name` yields `pkg.name` too, which _project_module drops if no module."""
     tree = ast.parse(path.read_text())
@@ -48,7 +50,7 @@ def _imports(path: Path) -> set[str]:
         elif isinstance(node, ast.ImportFrom) and node.module:
             names.add(node.module)
             names.update(f"{node.module}.{a.name}" for a in node.names)
-    return names
+    return frozenset(names)
 
 
 PROJECT = ("rover_hil", "drivers", "firmware_sim")
