@@ -27,6 +27,7 @@ bus's receive thread (drivers/can_bus.connect_network).
 from __future__ import annotations
 
 import logging
+import math
 import struct
 import threading
 import time
@@ -533,6 +534,8 @@ class _MotorNode:
         self.raise_error("fault", code)
 
 
+# The states in which a powered motor ramps to standstill (quick stop, fault reaction).
+_STOPPING = frozenset({cia402.State.QUICK_STOP_ACTIVE, cia402.State.FAULT_REACTION_ACTIVE})
 # Objects whose value the motor model reads (cached into arrays on write).
 _PARAMS = frozenset(
     {
@@ -580,6 +583,10 @@ class MotorNodes:
                 drv = _MotorNode(self, nid, kind, wheel, str(eds_path))
                 self.nodes.append(drv)
                 self.by_id[nid] = drv
+        self._by_kind = tuple(
+            sorted((n for n in self.nodes if n.kind == kind), key=lambda n: n.wheel)
+            for kind in ("drive", "steer")
+        )
         # the motors, output side; the object dictionary's parameters are converted into
         # its setpoint arrays once per write (_load_params)
         self.motors = MotorModel(cfg.sim.motors, cfg.rover)
@@ -639,36 +646,40 @@ class MotorNodes:
         """Advance every motor by dt seconds."""
         if dt <= 0:
             return
+        enabled, stopping = cia402.State.OPERATION_ENABLED, _STOPPING
         with self._lock:
-            follow, ramp_down, s_follow = [False] * 4, [False] * 4, [False] * 4
-            for drv in self.nodes:
-                if drv.kind == "drive":
-                    follow[drv.wheel] = drv.state is cia402.State.OPERATION_ENABLED
-                    ramp_down[drv.wheel] = drv.state in (
-                        cia402.State.QUICK_STOP_ACTIVE,
-                        cia402.State.FAULT_REACTION_ACTIVE,
-                    )
-                else:
-                    s_follow[drv.wheel] = drv.state is cia402.State.OPERATION_ENABLED
+            # Per substep (4 per SYNC): the drive and steering nodes in wheel order, made once.
+            drive_nodes, steer_nodes = self._by_kind
+            follow = [drv.state is enabled for drv in drive_nodes]
+            ramp_down = [drv.state in stopping for drv in drive_nodes]
+            s_follow = [drv.state is enabled for drv in steer_nodes]
             flags = self.motors.step(dt, follow, ramp_down, s_follow)
-            for drv in self.nodes:
-                i = drv.wheel
-                if drv.kind == "drive":
-                    drv.target_reached = bool(flags.drive_reached[i])
-                    drv.internal_limit = bool(flags.drive_saturated[i])
-                    # below 1e-9 rad/s: the last ramp step under a soil torque leaves a
-                    # float residue (1e-16) that never reaches exactly 0
-                    stopped = abs(self.motors.w[i]) < 1e-9
-                else:
-                    drv.target_reached = bool(flags.steer_reached[i])
-                    drv.internal_limit = bool(flags.steer_limited[i])
-                    stopped = True  # the steering holds its angle at once
-                if drv.state is cia402.State.FAULT_REACTION_ACTIVE and stopped:
-                    drv.state = state_machine.on_fault_reaction_done(drv.state)
-                elif drv.state is cia402.State.QUICK_STOP_ACTIVE and stopped:
-                    drv.state = state_machine.on_quick_stop_done(
-                        drv.state, drv.value(cia402.QUICK_STOP_OPTION)
-                    )
+            w = self.motors.w.tolist()
+            for drv, reached, saturated, rate in zip(
+                drive_nodes, flags.drive_reached, flags.drive_saturated, w, strict=True
+            ):
+                drv.target_reached = bool(reached)
+                drv.internal_limit = bool(saturated)
+                # below 1e-9 rad/s: the last ramp step under a soil torque leaves a
+                # float residue (1e-16) that never reaches exactly 0
+                if drv.state in stopping and abs(rate) < 1e-9:
+                    self._stopped(drv)
+            for drv, reached, limited in zip(
+                steer_nodes, flags.steer_reached, flags.steer_limited, strict=True
+            ):
+                drv.target_reached = bool(reached)
+                drv.internal_limit = bool(limited)
+                if drv.state in stopping:  # the steering holds its angle at once
+                    self._stopped(drv)
+
+    def _stopped(self, drv: _MotorNode) -> None:
+        """A stopping ramp (fault reaction, quick stop) has ended: the motor stands."""
+        if drv.state is cia402.State.FAULT_REACTION_ACTIVE:
+            drv.state = state_machine.on_fault_reaction_done(drv.state)
+        else:
+            drv.state = state_machine.on_quick_stop_done(
+                drv.state, drv.value(cia402.QUICK_STOP_OPTION)
+            )
 
     def lock_wheel(self, wheel: int, locked: bool) -> None:
         """Stuck-wheel fault: the wheel (0..3) cannot turn; its motor stalls at the torque
@@ -687,7 +698,7 @@ class MotorNodes:
     def set_load_torque(self, torque_nm: np.ndarray) -> None:
         """Soil torque opposing each wheel's positive rotation [N m], wheel order."""
         t = np.asarray(torque_nm, dtype=float)
-        if t.shape != (4,) or not np.all(np.isfinite(t)):
+        if t.shape != (4,) or not all(map(math.isfinite, t.tolist())):
             raise ValueError(f"load torque must be 4 finite values (got {t!r})")
         with self._lock:
             self.motors.load = t.copy()

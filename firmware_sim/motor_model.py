@@ -56,6 +56,7 @@ class MotorModel:
         self.s_rate_max = z(4)
         self.lo, self.hi = np.full(4, -np.inf), np.full(4, np.inf)
         self.locked = [False] * 4  # stuck-wheel fault: wheel index -> locked
+        self._gains: dict[float, tuple[float, float]] = {}  # step h -> (velocity, steering)
 
     def step(
         self, dt: float, follow: list[bool], ramp_down: list[bool], s_follow: list[bool]
@@ -67,35 +68,85 @@ class MotorModel:
         h = dt / n
         # Plain floats per wheel: on 4-element arrays numpy's per-call overhead dominated
         # (this runs 4x per SYNC); IEEE float64 either way, so the results are the same.
+        # Every array is read once through tolist() (not 40 scalar reads and float()s).
         inertia, tmax, amax = self.inertia, self.torque_max, self.accel_max
         # exact discrete first-order velocity loop; stopping ramps (quick stop, fault
-        # reaction) follow the ramp alone, so that they end at standstill
-        v_gain = 1.0 - math.exp(-h / self.tau_v)
-        s_gain = 1.0 - math.exp(-h / self.tau_p)
+        # reaction) follow the ramp alone, so that they end at standstill; the gains depend
+        # on h alone (the same h every substep in a run): computed once per h
+        gains = self._gains.get(h)
+        if gains is None:
+            gains = self._gains[h] = (
+                1.0 - math.exp(-h / self.tau_v),
+                1.0 - math.exp(-h / self.tau_p),
+            )
+        v_gain, s_gain = gains
         reached, saturated, s_reached, s_limited = [], [], [], []
         w_all, th_all, tq_all = self.w.tolist(), self.theta.tolist(), self.torque.tolist()
         locked = self.locked
         d_all, dr_all = self.delta.tolist(), self.delta_rate.tolist()
-        for i in range(4):
+        steer_rate_max = self.steer_rate_max
+        for (
+            i,
+            load,
+            v_max,
+            target_w,
+            accel,
+            decel,
+            qs_decel,
+            lo,
+            hi,
+            t_delta,
+            s_rate_max,
+        ) in zip(
+            range(4),
+            self.load.tolist(),
+            self.v_max.tolist(),
+            self.target_w.tolist(),
+            self.accel.tolist(),
+            self.decel.tolist(),
+            self.qs_decel.tolist(),
+            self.lo.tolist(),
+            self.hi.tolist(),
+            self.target_delta.tolist(),
+            self.s_rate_max.tolist(),
+            strict=True,
+        ):
             rd = ramp_down[i]
             powered = follow[i] or rd
             w, theta, torque = w_all[i], th_all[i], tq_all[i]
-            load = float(self.load[i])
-            v_max = float(self.v_max[i])
-            w_cmd = min(max(float(self.target_w[i]), -v_max), v_max) if follow[i] else 0.0
+            # Each "x = lo if lo > x; x = hi if hi < x" below is min(max(x, lo), hi), as
+            # Python's min and max choose (the first argument unless the other is strictly
+            # beyond it): the same floats, NaN and signed zeros included, without the calls.
+            if follow[i]:
+                w_cmd = target_w
+                if -v_max > w_cmd:
+                    w_cmd = -v_max
+                if v_max < w_cmd:
+                    w_cmd = v_max
+            else:
+                w_cmd = 0.0
             speeding_up = abs(w_cmd) > abs(w) and w_cmd * w >= 0
-            ramp = float(self.accel[i] if speeding_up else self.decel[i])
-            ramp = min(float(self.qs_decel[i]) if rd else ramp, amax)
+            ramp = accel if speeding_up else decel
+            ramp = min(qs_decel if rd else ramp, amax)
             gain = 1.0 if rd else v_gain
-            lo, hi, t_delta = float(self.lo[i]), float(self.hi[i]), float(self.target_delta[i])
             delta, delta_rate = d_all[i], dr_all[i]
             tgt = min(max(t_delta, lo), hi) if s_follow[i] else delta
-            s_rate = min(float(self.s_rate_max[i]), self.steer_rate_max)
+            s_rate = min(s_rate_max, steer_rate_max)
+            s_lo, s_hi = -s_rate * h, s_rate * h
             sat = False
+            ramp_lo, ramp_hi = -ramp * h, ramp * h
             for _ in range(n):
-                want = min(max((w_cmd - w) * gain, -ramp * h), ramp * h)
+                want = (w_cmd - w) * gain
+                if ramp_lo > want:
+                    want = ramp_lo
+                if ramp_hi < want:
+                    want = ramp_hi
                 t_need = inertia * want / h + load
-                t_motor = min(max(t_need, -tmax), tmax)
+                t_motor = t_need
+                if -tmax > t_motor:
+                    t_motor = -tmax
+                if tmax < t_motor:
+                    t_motor = tmax
                 sat = sat or (powered and abs(t_need) > tmax)
                 if powered:
                     w_new = w + (t_motor - load) / inertia * h
@@ -109,7 +160,11 @@ class MotorModel:
                     w_new = 0.0  # a wheel locked in the sand: the motor stalls
                 theta += 0.5 * (w + w_new) * h
                 w = w_new
-                step = min(max((tgt - delta) * s_gain, -s_rate * h), s_rate * h)
+                step = (tgt - delta) * s_gain
+                if s_lo > step:
+                    step = s_lo
+                if s_hi < step:
+                    step = s_hi
                 delta += step
                 delta_rate = step / h
             w_all[i], th_all[i], tq_all[i], d_all[i], dr_all[i] = (
