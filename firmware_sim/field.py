@@ -55,14 +55,16 @@ class GaussianField:
             raise ValueError(f"Gaussian field correlation length: must be > 0 (got {length_m})")
         self.length_m = float(length_m)
         self._k = rng.standard_normal((2, n)) / length_m
+        self._kx, self._ky = self._k  # its rows (views), looked up once
         self._phase = rng.uniform(0.0, 2 * math.pi, n)
         self._amp = math.sqrt(2.0 / n)
 
     def __call__(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
-        arg = x[..., None] * self._k[0] + y[..., None] * self._k[1] + self._phase
-        return self._amp * np.cos(arg).sum(axis=-1)
+        arg = x[..., None] * self._kx + y[..., None] * self._ky + self._phase
+        # np.add.reduce is what ndarray.sum calls (its Python wrapper left out): same sum
+        return self._amp * np.add.reduce(np.cos(arg), axis=-1)
 
     def gradient(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
         """(dz/dx, dz/dy), shape (2, ...) of the inputs."""
@@ -163,11 +165,14 @@ class FieldForceModel:
         self._dig3 = np.zeros(12)
 
     def set_wheels(self, packing: np.ndarray, dig_in_n: np.ndarray) -> None:
-        self._z3 = np.tile(np.asarray(packing, dtype=float), 3)
-        self._dig3 = np.tile(np.asarray(dig_in_n, dtype=float), 3)
+        # Wheel order repeated for the plant's 12 states (np.tile's values; a third of its cost)
+        z = np.asarray(packing, dtype=float).reshape(-1)
+        d = np.asarray(dig_in_n, dtype=float).reshape(-1)
+        self._z3 = np.concatenate((z, z, z))
+        self._dig3 = np.concatenate((d, d, d))
 
     def __call__(self, load_n, slip_ratio, slip_angle_rad) -> tuple[np.ndarray, ...]:
-        n = np.shape(load_n)[0]
+        n = len(load_n)
         fx, fy, sink, torque = self.table.evaluate(load_n, slip_ratio, slip_angle_rad, self._z3[:n])
         return fx - self._dig3[:n], fy, sink, torque
 
@@ -210,7 +215,9 @@ class Terrain:
         """Least-squares plane through the surface under the wheels (the chassis rests on
         them): (height at their centroid, dh/dx, dh/dy, centroid x, centroid y)."""
         h = self.height(xw, yw)
-        xc, yc = float(np.mean(xw)), float(np.mean(yw))
+        # np.mean's sum (np.add.reduce) divided by the count, without its Python wrapper
+        n = len(xw)
+        xc, yc = float(np.add.reduce(xw)) / n, float(np.add.reduce(yw)) / n
         a = np.empty((len(xw), 3))  # columns 1, x - xc, y - yc (np.column_stack's matrix)
         a[:, 0] = 1.0
         a[:, 1] = xw - xc
@@ -353,8 +360,7 @@ class FieldRig:
         at its motor's rate while its gear is engaged (its play taken up) and stands while
         the motor moves inside the play (at the start, at every reversal)."""
         delta = self.steer_play(steering_rad) + self.steering_offset_rad
-        prev = self.drive_play.out
-        prev = None if prev is None else prev.copy()
+        prev = self.drive_play.out  # Backlash replaces its output array, never changes it
         out = self.drive_play(wheel_angle_rad)
         engaged = np.zeros(4, dtype=bool) if prev is None else out != prev
         return delta, np.where(engaged, wheel_rate_rad_s, 0.0)

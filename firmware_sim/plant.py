@@ -185,14 +185,17 @@ class RoverPlant:
             gy += (-s, c, s * ry + c * rx)  # vy_i = gy_i . q
         g8 = np.array(gx + gy).reshape(8, 3)  # (vx; vy) = g8 q
         self._g8 = g8
+        self._g8t = g8.T
         self._gx, self._gy = g8[:4], g8[4:]
         self._gxx, self._gyy = g8[_ROWS_XX], g8[_ROWS_YY]
+        self._gxxyy = np.stack((self._gxx, self._gyy))
 
     def _rw_changed(self) -> None:
         self._jac: np.ndarray | None = None  # inputs changed: the Jacobian must be rebuilt
-        self._rw3 = np.concatenate([self._rw, self._rw, self._rw])
-        self._absrw3 = np.abs(self._rw3)
-        self._rw_scale = np.maximum(np.abs(self._rw), self._eps)
+        rw = self._rw
+        self._rw3 = np.concatenate((rw, rw, rw))
+        self._absrw3 = absrw3 = np.abs(self._rw3)
+        self._rw_scale = np.maximum(absrw3[:4], self._eps)  # |rw|: the first 4 of |rw3|
 
     def set_surface_gradient(self, dh_dx: float, dh_dy: float) -> None:
         """The field profile's undulating bed: the plane the wheels rest on rises by dh_dx
@@ -279,7 +282,7 @@ class RoverPlant:
         q = q_n
         m, iz = self._m, self._iz
         vbx_n, vby_n, w_n = q_n.tolist()
-        g8 = self._g8
+        g8, g8t = self._g8, self._g8t
         eps, tol = self._eps, self._tol
         sy, cy = math.sin(self._yaw), math.cos(self._yaw)
         if self._gravity_xy is None:
@@ -298,20 +301,22 @@ class RoverPlant:
                 fx, fy, sink, torque = self._wheel_forces(
                     np.concatenate((vx, vx + h, vx)), np.concatenate((vy, vy, vy + h))
                 )
-                f = np.concatenate((fx, fy)).reshape(2, 3, 4)  # [component, variant, wheel]
-                f0 = f[:, 0]
-                self._dfx = (f[:, 1] - f0) / h  # d(fx, fy)/dvx per wheel
-                self._dfy = (f[:, 2] - f0) / h  # d(fx, fy)/dvy per wheel
-                # Jacobian of the generalised wheel force: sum G_i^T K_i G_i.
-                kg = self._dfx.reshape(8, 1) * self._gxx + self._dfy.reshape(8, 1) * self._gyy
-                self._jac = g8.T @ kg
+                # [variant, component, wheel]: both differences in one subtract and divide
+                f = np.concatenate((fx, fy)).reshape(2, 3, 4).transpose(1, 0, 2)
+                f0 = f[0]
+                dfxy = (f[1:] - f0) / h  # d(fx, fy)/dvx and d(fx, fy)/dvy per wheel
+                self._dfx, self._dfy = dfxy  # (2, 4) each, C-contiguous
+                # Jacobian of the generalised wheel force: sum G_i^T K_i G_i. The two terms
+                # of K G (dfx gxx + dfy gyy) as one product and one two-term sum (a + b).
+                kg = np.add.reduce(dfxy.reshape(2, 8, 1) * self._gxxyy, axis=0)
+                self._jac = g8t @ kg
                 self._jac_list = self._jac.tolist()
             else:
                 # Simplified Newton: the last substep's Jacobian (same inputs, converged in
                 # one iterate there), forces at q only.
                 fx, fy, sink, torque = self._wheel_forces(vx, vy)
                 f0 = np.concatenate((fx, fy)).reshape(2, 4)
-            q_w = g8.T @ f0.ravel()  # generalised wheel force sum G_i^T f_i
+            q_w = g8t @ f0.ravel()  # generalised wheel force sum G_i^T f_i
             j = self._jac_list
             # Backward Euler residual on the body-frame (rotating) equations
             # m (dvbx/dt - w vby) = Fx, m (dvby/dt + w vbx) = Fy, Iz dw/dt = Mz, and Newton.
@@ -337,7 +342,8 @@ class RoverPlant:
             # there. The tests of the common case (no sign change, converged) are float
             # comparisons of 8 values, so they run on Python floats.
             dvl = dv.tolist()
-            vxl, vyl = v8.tolist()[:4], v8.tolist()[4:]
+            v8l = v8.tolist()
+            vxl, vyl = v8l[:4], v8l[4:]
             dvyl = dvl[4:]
             cross = [
                 vyi * (vyi + dvyi) < 0 and abs(vyi) > _LATERAL_LINEAR * max(abs(vxi), eps)

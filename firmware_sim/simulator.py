@@ -32,7 +32,7 @@ import numpy as np
 from firmware_sim.camera import CameraSim
 from firmware_sim.drives import MotorNodes
 from firmware_sim.mocap import MotionCapture
-from firmware_sim.plant import RoverPlant
+from firmware_sim.plant import PlantState, RoverPlant
 from firmware_sim.serial_sensors import (
     FieldGyroEmulator,
     FieldInclinometerEmulator,
@@ -173,24 +173,22 @@ class SimRig:
         # Motors and plant in substeps so that the soil torque feeds the motor model.
         n = max(1, math.ceil(dt / self.cfg.sim.plant.step_s - 1e-9))
         h = dt / n
-        field = self.field
+        field, plant, drives = self.field, self.plant, self.drives
         if field is not None:
-            field.contact(self.plant, dt)
+            field.contact(plant, dt)
         for _ in range(n):
-            self.drives.step(h)
+            drives.step(h)
             if field is None:
-                self.plant.step(h, self.drives.steering_rad(), self.drives.wheel_rates_rad_s())
+                plant.step(h, drives.steering_rad(), drives.wheel_rates_rad_s())
             else:
                 steer, rate = field.drivetrain(
-                    self.drives.steering_rad(),
-                    self.drives.wheel_angles_rad(),
-                    self.drives.wheel_rates_rad_s(),
+                    drives.steering_rad(), drives.wheel_angles_rad(), drives.wheel_rates_rad_s()
                 )
-                self.plant.step(h, steer, rate)
-            self.drives.set_load_torque(self.plant.wheel_load_torques())
+                plant.step(h, steer, rate)
+            drives.set_load_torque(plant.wheel_load_torques())
         self.t_s = t_end
         self.sync_count += 1
-        st = self.plant.state
+        st = plant.state
         if field is None:
             roll, pitch = roll_pitch_on_slope(self.slope_rad, st.yaw_rad)
         else:
@@ -200,10 +198,12 @@ class SimRig:
         if self.camera is not None:
             vx, vy = self.plant.body_velocity_world()
             self.camera.step(t_end, st.x_m, st.y_m, st.yaw_rad, vx, vy, st.yaw_rate_rad_s)
-        self._update_truth()
+        self._update_truth(st)
 
-    def _update_truth(self) -> None:
-        st = self.plant.state
+    def _update_truth(self, st: PlantState | None = None) -> None:
+        """The truth at the plant's state `st` (read from the plant when not given)."""
+        if st is None:
+            st = self.plant.state
         s, b = self.plant.wheel_slips()
         if self.mocap is not None:
             self.mocap.update(self.t_s, st.x_m, st.y_m, st.yaw_rad)

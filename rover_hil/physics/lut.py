@@ -73,8 +73,8 @@ class RegularGrid:
     def __call__(self, c: np.ndarray) -> np.ndarray:
         """Interpolated values, shape (q, N), at the N points c (d, N), which are overwritten."""
         np.maximum(c, self._clip_lo, out=c)
-        sq = self._sqrt
-        c[sq] = np.sqrt(c[sq])
+        root = c[self._sqrt]  # a view (a basic slice): rooted in place
+        np.sqrt(root, out=root)
         np.minimum(c, self._clip_hi, out=c)
         c -= self._origin
         c *= self._inv_step
