@@ -225,7 +225,7 @@ class RoverPlant:
         return self._stuck.copy()
 
     # ------------------------------------------------------------------ physics
-    def _compute_loads(self) -> np.ndarray:
+    def _compute_loads(self) -> list[float]:
         """Normal loads from the moment balances about the axles and the side contact lines,
         with the wheel force sum (fx, fy) standing for gravity plus inertia at the CG height:
         front share (lr - H fx / Nz) / (lf + lr), left share (dR - H fy / Nz) / (dL + dR),
@@ -245,7 +245,7 @@ class RoverPlant:
         # a lifting wheel's force smoothly to zero; stacked for the 12-state evaluation.
         self._loads3 = np.array([max(v, floor) for v in loads] * 3)
         self._lift3 = np.array([min(v / floor, 1.0) for v in loads] * 3)
-        return np.array(loads)
+        return loads  # as floats: an array only when asked for (normal_loads_n)
 
     def _wheel_forces(
         self, vx: np.ndarray, vy: np.ndarray
@@ -448,7 +448,7 @@ class RoverPlant:
 
     def normal_loads_n(self) -> np.ndarray:
         """Normal load on each wheel [N] (used in the last substep's forces)."""
-        return self._loads.copy()
+        return np.array(self._loads)
 
     def wheel_forces_wheel_frame(self) -> np.ndarray:
         """(4, 2) soil force on each wheel in its steered frame [N]: along the heading, left."""
