@@ -239,7 +239,8 @@ class Backlash:
     def __call__(self, x: np.ndarray) -> np.ndarray:
         if self.out is None:
             self.out = x + self.half * self._start
-        self.out = np.clip(self.out, x - self.half, x + self.half)
+        # ndarray.clip: what np.clip calls, without its dispatch layer (twice per substep)
+        self.out = self.out.clip(x - self.half, x + self.half)
         return self.out
 
 

@@ -12,6 +12,10 @@ Prints, all measured in this same run (the machine's speed and load cancel in th
             with wheel rates that change every substep (the motor model's), so every substep
             rebuilds its Jacobian (12 wheel states), plus the per-SYNC outputs the rig reads
             (state, slips, CG velocity, torques)
+  field     the same with the field profile's plant side (firmware_sim.field.FieldRig, the
+            default sim.profile of `rover-hil drive`): the packed soil tables, once per SYNC
+            the contact (packing and terrain under the wheels, dig-in), every substep the
+            drivetrain (backlash), and the inclinometers' attitude; per 20 ms SYNC
 and the real-time factor step_s / (time per substep). Times are the thread's CPU time
 (time.thread_time), so the figures hold on a loaded host.
 Usage: .venv/bin/python tools/bench_plant.py
@@ -89,6 +93,37 @@ def time_simrig(plant: RoverPlant, n: int, delta: np.ndarray, rates: np.ndarray)
     return (_clock() - t0) / n
 
 
+def time_field_sync(cfg: config.Config, slope: float, n_sync: int) -> tuple[float, float]:
+    """(us per SYNC, Newton iterates per substep) of the field profile's plant side as
+    SimRig._on_sync drives it (module docstring), best of 3."""
+    from firmware_sim.field import FieldRig
+
+    rig = FieldRig(cfg, 0, slope_rad=slope)
+    plant = RoverPlant(rig.rover, slope, rig.force_model, params=cfg.sim.plant)
+    h = SYNC_S / 4
+    steer = np.zeros(4)
+    varied = [np.full(4, 0.3) * (1.0 + 1e-3 * math.sin(k)) for k in range(40)]
+    angle = np.zeros(4)  # the motors' wheel angles: the integral of their rates
+    best, its = math.inf, 0
+    for _ in range(3):
+        its = 0
+        t0 = _clock()
+        for k in range(n_sync):
+            rig.contact(plant, SYNC_S)
+            for j in range(4):
+                rate = varied[(4 * k + j) % 40]
+                angle = angle + rate * h
+                plant.step(h, *rig.drivetrain(steer, angle, rate))
+                its += plant.newton_iterations
+                plant.wheel_load_torques()
+            plant.state  # noqa: B018 - what the rig reads once per SYNC
+            plant.wheel_slips()
+            plant.body_velocity_world()
+            rig.attitude(plant, SYNC_S)
+        best = min(best, (_clock() - t0) / n_sync)
+    return best, its / (4 * n_sync)
+
+
 def main() -> int:
     cfg = config.load()
     rover = cfg.rover
@@ -132,6 +167,12 @@ def main() -> int:
             f"({t / base:5.1f}x baseline)  Jacobian every substep               "
             f"real time x{0.005 / t:6.0f}"
         )
+    t, its = time_field_sync(cfg, slope, SUBSTEPS // 16)
+    print(
+        f"plant, field profile, {'as SimRig drives it':22s} {t * 1e6:8.1f} us per 20 ms SYNC "
+        f"({t / 4 / base:5.1f}x baseline per substep)  iterates {its:4.2f}  "
+        f"real time x{SYNC_S / t:6.0f}"
+    )
     # Randomised commands changing every SYNC (a controller that never sits still).
     rng = np.random.default_rng(0)
     plant = RoverPlant(rover, slope, table.evaluate)
