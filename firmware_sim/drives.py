@@ -249,6 +249,7 @@ class _MotorNode:
         self.error_register = 0  # 0x1001: the bits of every active error
         self.emcy_valid = True  # 0x1014 bit 31 clear
         self.mode = 0
+        self.quick_stop_option = 0  # 0x605A as last written (MotorNodes._load_params)
         self.tpdos: list[_Pdo] = []
         self.rpdos: dict[int, _Pdo] = {}
         self.pending: dict[int, bytes] = {}
@@ -280,7 +281,9 @@ class _MotorNode:
             return cia402.gear_fraction(self.array.gear[self.kind])[subindex - 1]
         return self.array._live(self, index)
 
-    def _on_write(self, index: int, subindex: int, od: object, data: bytes) -> None:
+    def _on_write(
+        self, index: int, subindex: int, od: canopen.objectdictionary.ODVariable, data: bytes
+    ) -> None:
         with self.array._lock:
             if index == cia402.CONTROLWORD:
                 (cw,) = struct.unpack("<H", data)
@@ -324,7 +327,8 @@ class _MotorNode:
             elif index in (cia402.TARGET_VELOCITY, cia402.TARGET_POSITION):
                 # every SYNC's RPDO: the target alone (the other parameters are unchanged)
                 self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
-                self.array._load_target(self, index)
+                # what value(index) would read back: these bytes, decoded by their object
+                self.array._load_target(self, index, od.decode_raw(data))
             elif index in _PARAMS:
                 self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
                 self.array._load_params(self)
@@ -536,9 +540,10 @@ class _MotorNode:
 
 # The states in which a powered motor ramps to standstill (quick stop, fault reaction).
 _STOPPING = frozenset({cia402.State.QUICK_STOP_ACTIVE, cia402.State.FAULT_REACTION_ACTIVE})
-# Objects whose value the motor model reads (cached into arrays on write).
+# Objects whose value the motor model or the state machine reads (cached on write).
 _PARAMS = frozenset(
     {
+        cia402.QUICK_STOP_OPTION,
         cia402.SOFTWARE_LIMITS,
         cia402.MAX_PROFILE_VELOCITY,
         cia402.PROFILE_ACCEL,
@@ -678,7 +683,7 @@ class MotorNodes:
             drv.state = state_machine.on_fault_reaction_done(drv.state)
         else:
             drv.state = state_machine.on_quick_stop_done(
-                drv.state, drv.value(cia402.QUICK_STOP_OPTION)
+                drv.state, drv.quick_stop_option
             )
 
     def lock_wheel(self, wheel: int, locked: bool) -> None:
@@ -836,7 +841,7 @@ class MotorNodes:
         cmd = state_machine.decode_command(cw, drv.cw)
         drv.cw = cw
         old = drv.state
-        drv.state = state_machine.next_state(old, cmd, drv.value(cia402.QUICK_STOP_OPTION))
+        drv.state = state_machine.next_state(old, cmd, drv.quick_stop_option)
         if old is cia402.State.FAULT and drv.state is not cia402.State.FAULT:
             drv.error_code = 0
             drv.clear_error("fault")  # error reset EMCY with what remains in 0x1001
@@ -847,6 +852,8 @@ class MotorNodes:
 
     def _load_params(self, drv: _MotorNode) -> None:
         """Device-unit parameters of the object dictionary -> SI arrays (once per write)."""
+        # 0x605A: every controlword (each SYNC's RPDO) asks the state machine's next state
+        drv.quick_stop_option = drv.value(cia402.QUICK_STOP_OPTION)
         u = self.units[drv.kind]
         i = drv.wheel
         vmax = drv.value(cia402.MAX_PROFILE_VELOCITY)
@@ -869,15 +876,16 @@ class MotorNodes:
             self.motors.lo[i] = float(u.counts_to_rad(lo)) if enabled else -np.inf
             self.motors.hi[i] = float(u.counts_to_rad(hi)) if enabled else np.inf
 
-    def _load_target(self, drv: _MotorNode, index: int) -> None:
-        """A target write: what _load_params makes of it, and only that."""
+    def _load_target(self, drv: _MotorNode, index: int, value: int) -> None:
+        """A target write of `value` (device units): what _load_params makes of it, and only
+        that."""
         i = drv.wheel
         if drv.kind == "drive" and index == cia402.TARGET_VELOCITY:
             u = self.units["drive"]
-            self.motors.target_w[i] = float(u.counts_s_to_rad_s(drv.value(cia402.TARGET_VELOCITY)))
+            self.motors.target_w[i] = float(u.counts_s_to_rad_s(value))
         elif drv.kind != "drive" and index == cia402.TARGET_POSITION:
             u = self.units[drv.kind]
-            self.motors.target_delta[i] = float(u.counts_to_rad(drv.value(cia402.TARGET_POSITION)))
+            self.motors.target_delta[i] = float(u.counts_to_rad(value))
 
     def _live(self, drv: _MotorNode, index: int) -> int | None:
         """Values that come from the drive's state and motor, not from the data store."""

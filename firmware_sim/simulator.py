@@ -216,8 +216,8 @@ class SimRig:
                 "vbx_m_s": st.vbx_m_s,
                 "vby_m_s": st.vby_m_s,
                 "yaw_rate_rad_s": st.yaw_rate_rad_s,
-                "slip_ratio": [float(x) for x in s],
-                "slip_angle_rad": [float(x) for x in b],
+                "slip_ratio": s.tolist(),  # the same Python floats as float() of each
+                "slip_angle_rad": b.tolist(),
             }
             if self.mocap is not None and self.mocap.latest is not None:
                 self._truth["mocap"] = dict(self.mocap.latest)
