@@ -682,9 +682,7 @@ class MotorNodes:
         if drv.state is cia402.State.FAULT_REACTION_ACTIVE:
             drv.state = state_machine.on_fault_reaction_done(drv.state)
         else:
-            drv.state = state_machine.on_quick_stop_done(
-                drv.state, drv.quick_stop_option
-            )
+            drv.state = state_machine.on_quick_stop_done(drv.state, drv.quick_stop_option)
 
     def lock_wheel(self, wheel: int, locked: bool) -> None:
         """Stuck-wheel fault: the wheel (0..3) cannot turn; its motor stalls at the torque
