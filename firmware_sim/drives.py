@@ -27,6 +27,7 @@ bus's receive thread (drivers/can_bus.connect_network).
 from __future__ import annotations
 
 import logging
+import math
 import struct
 import threading
 import time
@@ -248,6 +249,7 @@ class _MotorNode:
         self.error_register = 0  # 0x1001: the bits of every active error
         self.emcy_valid = True  # 0x1014 bit 31 clear
         self.mode = 0
+        self.quick_stop_option = 0  # 0x605A as last written (MotorNodes._load_params)
         self.tpdos: list[_Pdo] = []
         self.rpdos: dict[int, _Pdo] = {}
         self.pending: dict[int, bytes] = {}
@@ -279,7 +281,9 @@ class _MotorNode:
             return cia402.gear_fraction(self.array.gear[self.kind])[subindex - 1]
         return self.array._live(self, index)
 
-    def _on_write(self, index: int, subindex: int, od: object, data: bytes) -> None:
+    def _on_write(
+        self, index: int, subindex: int, od: canopen.objectdictionary.ODVariable, data: bytes
+    ) -> None:
         with self.array._lock:
             if index == cia402.CONTROLWORD:
                 (cw,) = struct.unpack("<H", data)
@@ -323,7 +327,8 @@ class _MotorNode:
             elif index in (cia402.TARGET_VELOCITY, cia402.TARGET_POSITION):
                 # every SYNC's RPDO: the target alone (the other parameters are unchanged)
                 self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
-                self.array._load_target(self, index)
+                # what value(index) would read back: these bytes, decoded by their object
+                self.array._load_target(self, index, od.decode_raw(data))
             elif index in _PARAMS:
                 self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
                 self.array._load_params(self)
@@ -533,9 +538,12 @@ class _MotorNode:
         self.raise_error("fault", code)
 
 
-# Objects whose value the motor model reads (cached into arrays on write).
+# The states in which a powered motor ramps to standstill (quick stop, fault reaction).
+_STOPPING = frozenset({cia402.State.QUICK_STOP_ACTIVE, cia402.State.FAULT_REACTION_ACTIVE})
+# Objects whose value the motor model or the state machine reads (cached on write).
 _PARAMS = frozenset(
     {
+        cia402.QUICK_STOP_OPTION,
         cia402.SOFTWARE_LIMITS,
         cia402.MAX_PROFILE_VELOCITY,
         cia402.PROFILE_ACCEL,
@@ -580,6 +588,10 @@ class MotorNodes:
                 drv = _MotorNode(self, nid, kind, wheel, str(eds_path))
                 self.nodes.append(drv)
                 self.by_id[nid] = drv
+        self._by_kind = tuple(
+            sorted((n for n in self.nodes if n.kind == kind), key=lambda n: n.wheel)
+            for kind in ("drive", "steer")
+        )
         # the motors, output side; the object dictionary's parameters are converted into
         # its setpoint arrays once per write (_load_params)
         self.motors = MotorModel(cfg.sim.motors, cfg.rover)
@@ -639,36 +651,38 @@ class MotorNodes:
         """Advance every motor by dt seconds."""
         if dt <= 0:
             return
+        enabled, stopping = cia402.State.OPERATION_ENABLED, _STOPPING
         with self._lock:
-            follow, ramp_down, s_follow = [False] * 4, [False] * 4, [False] * 4
-            for drv in self.nodes:
-                if drv.kind == "drive":
-                    follow[drv.wheel] = drv.state is cia402.State.OPERATION_ENABLED
-                    ramp_down[drv.wheel] = drv.state in (
-                        cia402.State.QUICK_STOP_ACTIVE,
-                        cia402.State.FAULT_REACTION_ACTIVE,
-                    )
-                else:
-                    s_follow[drv.wheel] = drv.state is cia402.State.OPERATION_ENABLED
+            # Per substep (4 per SYNC): the drive and steering nodes in wheel order, made once.
+            drive_nodes, steer_nodes = self._by_kind
+            follow = [drv.state is enabled for drv in drive_nodes]
+            ramp_down = [drv.state in stopping for drv in drive_nodes]
+            s_follow = [drv.state is enabled for drv in steer_nodes]
             flags = self.motors.step(dt, follow, ramp_down, s_follow)
-            for drv in self.nodes:
-                i = drv.wheel
-                if drv.kind == "drive":
-                    drv.target_reached = bool(flags.drive_reached[i])
-                    drv.internal_limit = bool(flags.drive_saturated[i])
-                    # below 1e-9 rad/s: the last ramp step under a soil torque leaves a
-                    # float residue (1e-16) that never reaches exactly 0
-                    stopped = abs(self.motors.w[i]) < 1e-9
-                else:
-                    drv.target_reached = bool(flags.steer_reached[i])
-                    drv.internal_limit = bool(flags.steer_limited[i])
-                    stopped = True  # the steering holds its angle at once
-                if drv.state is cia402.State.FAULT_REACTION_ACTIVE and stopped:
-                    drv.state = state_machine.on_fault_reaction_done(drv.state)
-                elif drv.state is cia402.State.QUICK_STOP_ACTIVE and stopped:
-                    drv.state = state_machine.on_quick_stop_done(
-                        drv.state, drv.value(cia402.QUICK_STOP_OPTION)
-                    )
+            w = self.motors.w.tolist()
+            for drv, reached, saturated, rate in zip(
+                drive_nodes, flags.drive_reached, flags.drive_saturated, w, strict=True
+            ):
+                drv.target_reached = bool(reached)
+                drv.internal_limit = bool(saturated)
+                # below 1e-9 rad/s: the last ramp step under a soil torque leaves a
+                # float residue (1e-16) that never reaches exactly 0
+                if drv.state in stopping and abs(rate) < 1e-9:
+                    self._stopped(drv)
+            for drv, reached, limited in zip(
+                steer_nodes, flags.steer_reached, flags.steer_limited, strict=True
+            ):
+                drv.target_reached = bool(reached)
+                drv.internal_limit = bool(limited)
+                if drv.state in stopping:  # the steering holds its angle at once
+                    self._stopped(drv)
+
+    def _stopped(self, drv: _MotorNode) -> None:
+        """A stopping ramp (fault reaction, quick stop) has ended: the motor stands."""
+        if drv.state is cia402.State.FAULT_REACTION_ACTIVE:
+            drv.state = state_machine.on_fault_reaction_done(drv.state)
+        else:
+            drv.state = state_machine.on_quick_stop_done(drv.state, drv.quick_stop_option)
 
     def lock_wheel(self, wheel: int, locked: bool) -> None:
         """Stuck-wheel fault: the wheel (0..3) cannot turn; its motor stalls at the torque
@@ -687,7 +701,7 @@ class MotorNodes:
     def set_load_torque(self, torque_nm: np.ndarray) -> None:
         """Soil torque opposing each wheel's positive rotation [N m], wheel order."""
         t = np.asarray(torque_nm, dtype=float)
-        if t.shape != (4,) or not np.all(np.isfinite(t)):
+        if t.shape != (4,) or not all(map(math.isfinite, t.tolist())):
             raise ValueError(f"load torque must be 4 finite values (got {t!r})")
         with self._lock:
             self.motors.load = t.copy()
@@ -825,7 +839,7 @@ class MotorNodes:
         cmd = state_machine.decode_command(cw, drv.cw)
         drv.cw = cw
         old = drv.state
-        drv.state = state_machine.next_state(old, cmd, drv.value(cia402.QUICK_STOP_OPTION))
+        drv.state = state_machine.next_state(old, cmd, drv.quick_stop_option)
         if old is cia402.State.FAULT and drv.state is not cia402.State.FAULT:
             drv.error_code = 0
             drv.clear_error("fault")  # error reset EMCY with what remains in 0x1001
@@ -836,6 +850,8 @@ class MotorNodes:
 
     def _load_params(self, drv: _MotorNode) -> None:
         """Device-unit parameters of the object dictionary -> SI arrays (once per write)."""
+        # 0x605A: every controlword (each SYNC's RPDO) asks the state machine's next state
+        drv.quick_stop_option = drv.value(cia402.QUICK_STOP_OPTION)
         u = self.units[drv.kind]
         i = drv.wheel
         vmax = drv.value(cia402.MAX_PROFILE_VELOCITY)
@@ -858,15 +874,16 @@ class MotorNodes:
             self.motors.lo[i] = float(u.counts_to_rad(lo)) if enabled else -np.inf
             self.motors.hi[i] = float(u.counts_to_rad(hi)) if enabled else np.inf
 
-    def _load_target(self, drv: _MotorNode, index: int) -> None:
-        """A target write: what _load_params makes of it, and only that."""
+    def _load_target(self, drv: _MotorNode, index: int, value: int) -> None:
+        """A target write of `value` (device units): what _load_params makes of it, and only
+        that."""
         i = drv.wheel
         if drv.kind == "drive" and index == cia402.TARGET_VELOCITY:
             u = self.units["drive"]
-            self.motors.target_w[i] = float(u.counts_s_to_rad_s(drv.value(cia402.TARGET_VELOCITY)))
+            self.motors.target_w[i] = float(u.counts_s_to_rad_s(value))
         elif drv.kind != "drive" and index == cia402.TARGET_POSITION:
             u = self.units[drv.kind]
-            self.motors.target_delta[i] = float(u.counts_to_rad(drv.value(cia402.TARGET_POSITION)))
+            self.motors.target_delta[i] = float(u.counts_to_rad(value))
 
     def _live(self, drv: _MotorNode, index: int) -> int | None:
         """Values that come from the drive's state and motor, not from the data store."""
