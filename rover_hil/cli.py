@@ -26,6 +26,14 @@ from pathlib import Path  # noqa: E402
 from rover_hil import __version__, logs  # noqa: E402
 from rover_hil.errors import ConfigError, SafetyStop, UsageError  # noqa: E402
 
+# OpenCV's thread pool spins while it waits for work, by default: in a 50 Hz real-time drive
+# with VO the pool took 3.8-5.0 % of a core, 1.3-1.6 % without the spin, at the same VO frame
+# rate (docs/PERFORMANCE.md, round 3, budget); results do not depend on it. OpenCV reads
+# these once, when it is imported, which the commands below do: so here, before them. A
+# user's own setting wins.
+for _var in ("OPENCV_THREAD_POOL_ACTIVE_WAIT_WORKER", "OPENCV_THREAD_POOL_ACTIVE_WAIT_MAIN"):
+    os.environ.setdefault(_var, "0")
+
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a tool cut off by `| head`
 

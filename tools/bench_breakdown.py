@@ -37,6 +37,11 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
 from thread_cpu import ThreadCPU, group  # noqa: E402
 
+# Before anything here imports OpenCV, as `rover-hil` itself does: the command's module sets
+# OpenCV's thread-pool environment, which OpenCV reads once, when first imported. Loaded
+# after it, the benchmarks would time a pool the command does not run.
+import rover_hil.cli  # noqa: E402, F401
+
 NO_VO_LIMIT = ["--set", "control.safety.vo_max_dropout_s=1000000"]
 
 # (substring of the file path, component); the first match wins.
