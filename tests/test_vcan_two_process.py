@@ -37,7 +37,7 @@ SESSION = ROOT / "tools" / "vcan_session.sh"
 sys.path.insert(0, str(ROOT / "tools"))
 import guest_speed  # noqa: E402
 
-DRIVE_S = 5
+DRIVE_S = 5  # the drive's shortest length; longer if the guest is slow then (drive-s)
 VIVID = "vivid n_devs=1 node_types=0x1 num_inputs=1 input_types=0x0"  # one webcam capture node
 VIDEO = (320, 180, 10.0)  # a size and rate vivid's webcam input offers
 # Before F is known nothing can be derived: boot, imports and the workload, at any speed.
@@ -248,7 +248,7 @@ def test_drive_over_the_hardware_builder_prints_its_table(
         assert cfg["sensors"]["camera"]["device"].startswith("/dev/video")
         assert summary["vo"]["frames"] > 0 and summary["vo"]["bad_frames"] == 0
     # Function, not timing: at F 30-60 a sensor cycle takes seconds of guest time, so a
-    # few SYNCs are what a 5 s drive gets; each was answered (fresh feedback).
+    # few SYNCs are what the drive gets; each was answered (fresh feedback).
     iv = sync_intervals(out / "run" / "can.log")
     assert iv.size >= 2 and np.all(iv > 0)
     assert summary["loops"]["sensor"]["cycles"] >= 2
@@ -259,7 +259,8 @@ def test_drive_over_the_hardware_builder_prints_its_table(
             f"\n  guest speed factor F {job['factor']:.1f} (host workload {job['host_s'] * 1e3:.1f} ms)"
             f"; VM wall {job['wall_s']:.1f} s; guest uptime at job start {times['start']:.1f} s; "
             f"firmware-sim ready after {times['sim_ready'] - times['speed']:.1f} s, bench "
-            f"{times['bench_done'] - times['sim_ready']:.1f} s, drive ({DRIVE_S} s) "
+            f"{times['bench_done'] - times['sim_ready']:.1f} s, drive "
+            f"({(out / 'drive_s.txt').read_text().strip()} s) "
             f"{times['drive_done'] - times['camera_done']:.1f} s"
             f"\n  drive SYNC on vcan0 (can.log), interval: {_stats_ms(iv)}"
             f"\n  drive VO: {json.dumps(summary['vo'])}"

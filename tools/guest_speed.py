@@ -15,6 +15,7 @@ protocol, not timing (docs/vcan.md).
     tools/guest_speed.py factor HOST_S          # F: measure here, divide by HOST_S
     tools/guest_speed.py limits F [--config DIR] [--bus PROFILE]   # one --set KEY=VALUE a line
     tools/guest_speed.py job HOST_S OUT_DIR     # all of it at once, for the VM job (below)
+    tools/guest_speed.py drive-s HOST_S MIN_S   # the drive's length at F measured now [s]
 
 `job` measures F and writes OUT_DIR/limits.txt (as `limits`), OUT_DIR/job-limits.txt (NAME=S
 for each job limit) and last OUT_DIR/factor.txt (F; the host watches for it): one Python
@@ -65,6 +66,11 @@ JOB_LIMITS_S: dict[str, float] = {
     "ready_s": 10.0,  # firmware-sim prints "ready"
     "camera_s": 5.0,  # the V4L2 check collects its frames
 }
+# The job's real-time drive lasts this many native seconds times F measured just before it
+# (`drive-s`; never less than the job's DRIVE_S): the camera must open and deliver frames and
+# the loop must cycle within it at the guest's speed of that moment. A fixed 5 s gave one
+# sensor cycle, or no VO frame, when the host's load had grown since the job's start.
+DRIVE_NATIVE_S = 0.25
 HEARTBEAT_MS_MAX = 65535  # 0x1016 carries 16 bits of milliseconds
 
 
@@ -146,13 +152,16 @@ def main(argv: list[str] | None = None) -> int:
     jo = sub.add_parser("job-limit")
     jo.add_argument("name", choices=sorted(JOB_LIMITS_S))
     jo.add_argument("factor", type=float)
+    dr = sub.add_parser("drive-s")
+    dr.add_argument("host_s", type=float)
+    dr.add_argument("min_s", type=int)
     jb = sub.add_parser("job")
     jb.add_argument("host_s", type=float)
     jb.add_argument("out", type=Path)
     jb.add_argument("--config", default=None)
     jb.add_argument("--bus", default="vcan")
     args = ap.parse_args(argv)
-    if args.cmd in ("factor", "job") and not args.host_s > 0:
+    if args.cmd in ("factor", "job", "drive-s") and not args.host_s > 0:
         ap.error("HOST_S must be > 0")
     if args.cmd == "measure":
         print(f"{measure():.6f}")
@@ -160,6 +169,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{measure_host():.6f}")
     elif args.cmd == "factor":
         print(f"{measure() / args.host_s:.3f}")
+    elif args.cmd == "drive-s":
+        # One repetition: the drive waits for it, and the load of this moment is the point.
+        now = measure(reps=1) / args.host_s
+        print(max(args.min_s, math.ceil(DRIVE_NATIVE_S * now)))
     elif args.cmd == "job":
         print(f"{job_files(args.host_s, args.out, args.config, args.bus):.3f}")
     elif args.cmd == "limits":

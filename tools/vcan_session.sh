@@ -11,8 +11,8 @@
 #     tools/vcan-vm --module "vivid ..." --rw OUT --script tools/vcan_session.sh -- OUT [DRIVE_S]
 # Writes into OUT: factor.txt, limits.txt and job-limits.txt (the guest speed factor and the
 # limits derived from it), sim.out/.err/.rc, bench.json/.err/.rc, camera.json or camera.skip,
-# drive.out (the table)/.err/.rc, run/ (the drive's run directory) and times.txt (guest uptime
-# per phase).
+# drive_s.txt, drive.out (the table)/.err/.rc, run/ (the drive's run directory) and times.txt
+# (guest uptime per phase).
 # Exit 0 only if the simulator came up and the bench and the drive exited 0.
 #
 # Every wall-clock limit here is derived from one measured guest speed factor F (guest time
@@ -115,8 +115,12 @@ phase_drive() {  # the hardware builder as on the rover: a plain socketcan profi
     else
         camera="--no-camera"
     fi
+    # Its length follows the guest's speed of this moment (tools/guest_speed.py drive-s), never
+    # below DRIVE_S: the host's load may have grown since F was measured.
+    DRIVE_NOW=$("$BIN/python" tools/guest_speed.py drive-s "$HOST_S" "$DRIVE_S") || DRIVE_NOW=$DRIVE_S
+    echo "$DRIVE_NOW" > "$OUT/drive_s.txt"
     # shellcheck disable=SC2086  # LIMITS and $camera, split on purpose
-    "$BIN/rover-hil" $LIMITS "$@" drive --bus "$OUT/vcan0.yaml" --realtime --duration "$DRIVE_S" \
+    "$BIN/rover-hil" $LIMITS "$@" drive --bus "$OUT/vcan0.yaml" --realtime --duration "$DRIVE_NOW" \
         $camera --out "$OUT/run" > "$OUT/drive.out" 2> "$OUT/drive.err"
     echo $? > "$OUT/drive.rc"
     stamp drive_done
