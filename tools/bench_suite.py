@@ -37,6 +37,9 @@ def main() -> int:
     except StopIteration:
         slow = []
     print(f"make test (pytest -n {args.jobs}): {summary.strip('= ')}; load at start {load}")
+    for ln in lines:  # which tests failed, from pytest's short summary (the time says nothing)
+        if ln.startswith(("FAILED ", "ERROR ")):
+            print(f"  {ln[:200]}")
     for ln in slow:
         print(f"  {ln}")
     print(
