@@ -128,7 +128,8 @@ def limits(factor: float, config_dir: str | None = None, bus: str = "vcan") -> l
 
 def job_files(host_s: float, out: Path, config_dir: str | None = None, bus: str = "vcan") -> float:
     """F measured here, and the job's files in `out` (see the module doc); F."""
-    factor = measure() / host_s
+    # Rounded as factor.txt holds it, so that the limits are that F's (the test checks them).
+    factor = round(measure() / host_s, 3)
     (out / "limits.txt").write_text("\n".join(limits(factor, config_dir, bus)) + "\n")
     job = [f"{k}={v * max(1.0, factor):.0f}" for k, v in JOB_LIMITS_S.items()]
     (out / "job-limits.txt").write_text("\n".join(job) + "\n")
