@@ -32,6 +32,16 @@ def test_the_main_job_on_the_ideal_simulator_is_bit_for_bit_the_recorded_one() -
     assert ideal_reference.check(list(ideal_reference.FULL_CASES), full=True) == []
 
 
+def test_a_cpu_without_the_recorded_kernels_avx512_is_named(tmp_path) -> None:
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu sse4_2 avx2 fma avx512f\n")
+    why = ideal_reference.unreproducible(info)
+    assert "SkylakeX" in why and "avx512cd, avx512bw, avx512dq, avx512vl" in why
+    info.write_text("flags\t: " + " ".join(ideal_reference.BLAS_CORE_CPU_FLAGS) + "\n")
+    assert ideal_reference.unreproducible(info) == ""
+    assert "no /proc/cpuinfo flags" in ideal_reference.unreproducible(tmp_path / "none")
+
+
 def test_a_failing_child_run_is_an_error_with_its_reason() -> None:
     """The cases run in a child process (on OpenBLAS's recorded kernels); if it fails, the
     check fails with the child's own message, never with a partial record."""

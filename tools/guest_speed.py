@@ -150,9 +150,6 @@ def main(argv: list[str] | None = None) -> int:
     li.add_argument("factor", type=float)
     li.add_argument("--config", default=None)
     li.add_argument("--bus", default="vcan")
-    jo = sub.add_parser("job-limit")
-    jo.add_argument("name", choices=sorted(JOB_LIMITS_S))
-    jo.add_argument("factor", type=float)
     dr = sub.add_parser("drive-s")
     dr.add_argument("host_s", type=float)
     dr.add_argument("min_s", type=int)
@@ -176,10 +173,8 @@ def main(argv: list[str] | None = None) -> int:
         print(max(args.min_s, math.ceil(DRIVE_NATIVE_S * now)))
     elif args.cmd == "job":
         print(f"{job_files(args.host_s, args.out, args.config, args.bus):.3f}")
-    elif args.cmd == "limits":
-        print("\n".join(limits(args.factor, args.config, args.bus)))
     else:
-        print(f"{JOB_LIMITS_S[args.name] * max(1.0, args.factor):.0f}")
+        print("\n".join(limits(args.factor, args.config, args.bus)))
     return 0
 
 

@@ -88,12 +88,12 @@ RECORDED_BLAS_CORE = "SkylakeX"
 BLAS_CORE_CPU_FLAGS = ("avx512f", "avx512cd", "avx512bw", "avx512dq", "avx512vl")
 
 
-def unreproducible() -> str:
+def unreproducible(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
     """Why this machine cannot reproduce the recorded bits ('' if it can)."""
     try:
         flags = next(
             set(line.split(":", 1)[1].split())
-            for line in Path("/proc/cpuinfo").read_text().splitlines()
+            for line in cpuinfo.read_text().splitlines()
             if line.startswith("flags")
         )
     except (OSError, StopIteration):
