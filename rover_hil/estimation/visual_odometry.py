@@ -16,7 +16,8 @@ Motion convention: a ground point with body coordinates b1 in the previous frame
 b2 = R(-dyaw) (b1 - d) in the current one, where d = (dx_m, dy_m) is the displacement of the
 body expressed in the PREVIOUS body frame and dyaw the heading increment.
 
-Pure: no I/O, no clock, no state; same inputs, same answer.
+Pure: no I/O, no clock; same inputs, same answer. Its only state is a memo of the tracking
+grid per image size and parameters (read-only arrays), which changes no answer.
 """
 
 from __future__ import annotations
