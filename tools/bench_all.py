@@ -23,6 +23,16 @@ DOC = ROOT / "docs" / "PERFORMANCE.md"
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 
 
+def machine_speed() -> float:
+    """ms of thread CPU for a fixed Python workload (tools/guest_speed.py's, best of 5): this
+    machine kind's speed moved about 2x within one evening, so a figure from another day or
+    machine is only comparable scaled by this."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    import guest_speed
+
+    return 1000.0 * min(guest_speed.workload(time.thread_time) for _ in range(5))
+
+
 def machine() -> str:
     import cv2
     import numpy
@@ -98,9 +108,12 @@ def main() -> int:
     ]
     if not q:  # five minutes on its own
         benches.append(("Test suite (make test)", ["tools/bench_suite.py"]))
+    speed_start = machine_speed()
     parts = [
         f"Measured by `make bench{'-quick' if q else ''}` "
         f"(`tools/bench_all.py{' --quick' if q else ''}`).\n\n{machine()}\n"
+        f"- machine speed (a fixed Python workload, ms of thread CPU, best of 5; lower is "
+        f"faster): {speed_start:.1f} at the start, SPEED_END at the end\n"
     ]
     failed = 0
     for title, cmd in benches:
@@ -117,6 +130,9 @@ def main() -> int:
             f"### {title}\n\n`{' '.join(cmd)}` ({time.perf_counter() - t0:.0f} s)\n\n"
             f"```\n{out}\n```\n"
         )
+    speed_end = machine_speed()
+    print(f"machine speed: {speed_start:.1f} ms at the start, {speed_end:.1f} ms at the end")
+    parts[0] = parts[0].replace("SPEED_END", f"{speed_end:.1f}")
     if not args.no_write:
         block = f"{BEGIN}\n## Figures\n\n" + "\n".join(parts) + f"{END}"
         text = DOC.read_text() if DOC.exists() else f"# Performance\n\n{BEGIN}\n{END}\n"
