@@ -53,7 +53,8 @@ def _checks(test: dict) -> dict[str, dict]:
 # --------------------------------------------------------------------------- passing bench
 def test_bench_passes_against_the_simulator(capsys: pytest.CaptureFixture[str]) -> None:
     rc, rep = _bench_json(capsys, "--motor", "1", "--motor", "5")
-    assert rc == 0, rep["failed"]
+    failed = [t for t in rep["tests"] if t["name"] in rep["failed"]]
+    assert rc == 0, (rep["failed"], failed, rep["sync"])  # the figures that failed, and SYNC's
     assert set(rep) >= {"bus", "motors", "nodes", "tests", "passed", "failed", "skipped", "sync"}
     assert rep["passed"] is True and rep["failed"] == [] and rep["skipped"] == []
     assert rep["motors"] == [1, 5] and rep["simulator"] == "builtin"

@@ -96,7 +96,7 @@ def _stats_ms(x: np.ndarray) -> str:
 
 
 def run_job(out: Path) -> dict:
-    """Boot the VM with the job; kill it if it overruns the budget derived from F."""
+    """Boot the VM with the job; kill it if a phase overruns the budget derived from F."""
     from firmware_sim.simulator import build_wheel_tables
     from rover_hil import config
     from rover_hil.lut_cache import default_cache_dir
@@ -119,13 +119,23 @@ def run_job(out: Path) -> dict:
     deadline = t0 + HANG_GUARD_S
     factor = None
     overran = ""
+    stamps = 0
     while p.poll() is None:
         f = out / "factor.txt"
         if factor is None and f.exists() and f.read_text().strip():
             factor = float(f.read_text())
+        # The budget runs from the job's last progress (a phase stamped in times.txt), not
+        # from F's measurement: the host's load can grow after F is measured (F 36.6 at the
+        # start of one loaded suite, then its bench phase took 339 s), and a phase that still
+        # progresses is slow, not hung.
+        times = out / "times.txt"
+        n = len(times.read_text().splitlines()) if factor is not None and times.exists() else 0
+        if factor is not None and n > stamps:
+            stamps = n
             deadline = time.monotonic() + JOB_WALL_S + max(1.0, factor) * JOB_NATIVE_CPU_S
         if time.monotonic() > deadline:
-            overran = f"the VM job overran its budget ({'hang guard' if factor is None else f'F {factor}'})"
+            phase = f"F {factor}, no progress after {stamps} phase stamps"
+            overran = f"the VM job overran its budget ({'hang guard' if factor is None else phase})"
             os.killpg(p.pid, signal.SIGKILL)
             break
         time.sleep(0.5)
