@@ -185,13 +185,18 @@ def test_conformance_on_socketcan_vcan0_in_the_vm(
     # The job's firmware-sim (default profile) finds its tables in this machine's cache,
     # which the guest sees read-only: built there, each would take 20x its time here.
     build_wheel_tables(config.load(bus="vcan"))
+    sys.path.insert(0, str(ROOT / "tools"))
+    import guest_speed  # the drive's limits scale by F, as the VM job's (docs/vcan.md)
+
+    env = dict(os.environ, ROVER_HIL_CACHE=str(default_cache_dir()))
+    env["HOST_S"] = f"{guest_speed.measure_host():.6f}"
     r = subprocess.run(
         [sys.executable, str(VM), "--timeout", str(VM_TIMEOUT_S), "--rw", str(out)]
         + ["--script", str(VM_JOB), "--", str(out), str(VM_SCALE)],
         capture_output=True,
         text=True,
         cwd=ROOT,
-        env=dict(os.environ, ROVER_HIL_CACHE=str(default_cache_dir())),
+        env=env,
         timeout=VM_TIMEOUT_S + 60,
     )
 

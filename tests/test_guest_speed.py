@@ -52,3 +52,23 @@ def test_a_host_time_that_is_not_positive_is_refused_in_one_line(cmd: list[str])
     r = _tool(*cmd)
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr.strip().splitlines()[-1].endswith("error: HOST_S must be > 0")
+
+
+def test_the_drives_limits_follow_the_slower_of_the_jobs_start_and_now(tmp_path: Path) -> None:
+    """drive-s --limits-to: the drive's limits are those of max(F at the start, F now)."""
+    cfg = config.load(bus="vcan")
+    base = cfg.control.safety.vo_max_dropout_s
+
+    def dropout_limit() -> float:
+        lines = (tmp_path / "drive-limits.txt").read_text().split()
+        return float(dict(line.split("=", 1) for line in lines)["control.safety.vo_max_dropout_s"])
+
+    (tmp_path / "factor.txt").write_text("500.000\n")  # the start was slower than now
+    r = _tool("drive-s", "1000", "5", "--limits-to", str(tmp_path))
+    assert r.returncode == 0 and r.stdout.strip() == "5"
+    assert (tmp_path / "drive-limits.txt").read_text().split() == guest_speed.limits(500.0)
+    (tmp_path / "factor.txt").write_text("2.000\n")  # now is far slower: F about 200
+    r = _tool(
+        "drive-s", f"{guest_speed.measure_host() / 200:.9f}", "5", "--limits-to", str(tmp_path)
+    )
+    assert r.returncode == 0 and dropout_limit() > 20 * base

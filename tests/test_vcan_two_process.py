@@ -185,6 +185,11 @@ def test_the_limits_of_the_job_are_the_configured_ones_times_the_guest_factor(jo
     assert float(limits["control.safety.vo_max_dropout_s"]) == pytest.approx(
         cfg.control.safety.vo_max_dropout_s * f, rel=1e-5
     )
+    # the drive's, from F just before it: never below the job's (the load may have grown)
+    drive = (out / "drive-limits.txt").read_text().split()
+    drive_limits = dict(line.split("=", 1) for line in drive)
+    assert set(drive_limits) == set(limits)
+    assert all(float(drive_limits[k]) >= float(v) for k, v in limits.items())
 
 
 def test_the_guests_simulator_loads_the_wheel_force_table_the_host_built(job) -> None:

@@ -8,7 +8,8 @@
 # Writes into OUT: sim.out/.err/.rc, conformance.json/.out/.err/.rc, drive.json/.err/.rc,
 # run/ and times.txt (guest uptime at each phase). Exit 0 only if every step exited 0.
 #
-# Environment: BIN (default .venv/bin), READY_S (default 300).
+# Environment: BIN (default .venv/bin), READY_S (default 300), HOST_S (optional: scale the
+# drive's wall-clock limits by the guest's speed factor, tools/guest_speed.py).
 set -u
 OUT=${1:?usage: canopen_conformance_vm.sh OUT_DIR [SCALE]}
 SCALE=${2:-10}
@@ -38,9 +39,19 @@ stamp conformance_done
 # does: a starved receive thread sees beats late); the SYNC period is not judged here.
 # 3 s of rover time per SCALE: in the TCG guest a sensor step takes a few hundred ms, and a
 # 3 s drive gave 9-12 SYNCs, at the conformance report's floor of 10 intervals.
+# With HOST_S (the host's workload time, tools/guest_speed.py measure-host; the test passes
+# it), every wall-clock limit is also scaled by F measured right here, before the drive, as in
+# tools/vcan_session.sh: at load 10-11 the fixed allowances alone ended the drive with a stall
+# (its 2 s) while the guest missed 98.6 % of its deadlines.
+LIMITS=""
+if [ -n "${HOST_S:-}" ] && "$BIN/python" tools/guest_speed.py job "$HOST_S" "$OUT" > /dev/null; then
+    while read -r kv; do LIMITS="$LIMITS --set $kv"; done < "$OUT/limits.txt"
+fi
+stamp speed
+# shellcheck disable=SC2086  # LIMITS: --set pairs, split on purpose; the fixed ones are floors
 "$BIN/rover-hil" --set drives.sdo_timeout_s=5 --set drives.state_timeout_s=5 \
-    --set drives.boot_timeout_s=60 --set control.safety.max_consecutive_overruns=100000 \
-    --set drives.heartbeat_timeout_ms=1000 \
+    --set drives.boot_timeout_s=60 --set drives.heartbeat_timeout_ms=1000 $LIMITS \
+    --set control.safety.max_consecutive_overruns=100000 \
     drive --bus vcan --realtime --duration "$((3 * SCALE))" --no-camera --json --out "$OUT/run" \
     > "$OUT/drive.json" 2> "$OUT/drive.err"
 echo $? > "$OUT/drive.rc"

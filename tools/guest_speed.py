@@ -15,11 +15,17 @@ protocol, not timing (docs/vcan.md).
     tools/guest_speed.py factor HOST_S          # F: measure here, divide by HOST_S
     tools/guest_speed.py limits F [--config DIR] [--bus PROFILE]   # one --set KEY=VALUE a line
     tools/guest_speed.py job HOST_S OUT_DIR     # all of it at once, for the VM job (below)
-    tools/guest_speed.py drive-s HOST_S MIN_S   # the drive's length at F measured now [s]
+    tools/guest_speed.py drive-s HOST_S MIN_S [--limits-to OUT_DIR]
+                                                # the drive's length at F measured now [s]
 
 `job` measures F and writes OUT_DIR/limits.txt (as `limits`), OUT_DIR/job-limits.txt (NAME=S
 for each job limit) and last OUT_DIR/factor.txt (F; the host watches for it): one Python
 start in the guest instead of four, each of which costs about a second at F 20.
+
+`drive-s --limits-to OUT_DIR` also writes OUT_DIR/drive-limits.txt: the limits of the larger of
+F at the job's start (OUT_DIR/factor.txt) and F now, for the drive, which comes minutes after F
+was measured (at load 12-15 the guest then got slower and the drive lost feedback within
+limits scaled by the start's F).
 """
 
 from __future__ import annotations
@@ -139,6 +145,13 @@ def job_files(host_s: float, out: Path, config_dir: str | None = None, bus: str 
     return factor
 
 
+def drive_limits(factor_now: float, out: Path) -> float:
+    """OUT/drive-limits.txt: the limits of max(F in OUT/factor.txt, `factor_now`); that F."""
+    factor = round(max(float((out / "factor.txt").read_text()), factor_now), 3)
+    (out / "drive-limits.txt").write_text("\n".join(limits(factor)) + "\n")
+    return factor
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -153,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     dr = sub.add_parser("drive-s")
     dr.add_argument("host_s", type=float)
     dr.add_argument("min_s", type=int)
+    dr.add_argument("--limits-to", type=Path, default=None, metavar="OUT_DIR")
     jb = sub.add_parser("job")
     jb.add_argument("host_s", type=float)
     jb.add_argument("out", type=Path)
@@ -170,6 +184,8 @@ def main(argv: list[str] | None = None) -> int:
     elif args.cmd == "drive-s":
         # One repetition: the drive waits for it, and the load of this moment is the point.
         now = measure(reps=1) / args.host_s
+        if args.limits_to is not None:
+            drive_limits(now, args.limits_to)
         print(max(args.min_s, math.ceil(DRIVE_NATIVE_S * now)))
     elif args.cmd == "job":
         print(f"{job_files(args.host_s, args.out, args.config, args.bus):.3f}")

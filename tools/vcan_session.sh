@@ -115,12 +115,19 @@ phase_drive() {  # the hardware builder as on the rover: a plain socketcan profi
     else
         camera="--no-camera"
     fi
-    # Its length follows the guest's speed of this moment (tools/guest_speed.py drive-s), never
-    # below DRIVE_S: the host's load may have grown since F was measured.
-    DRIVE_NOW=$("$BIN/python" tools/guest_speed.py drive-s "$HOST_S" "$DRIVE_S") || DRIVE_NOW=$DRIVE_S
+    # Its length and its limits follow the guest's speed of this moment (tools/guest_speed.py
+    # drive-s), never below DRIVE_S and the job's limits: the host's load may have grown since
+    # F was measured.
+    DRIVE_NOW=$("$BIN/python" tools/guest_speed.py drive-s "$HOST_S" "$DRIVE_S" --limits-to "$OUT") \
+        || DRIVE_NOW=$DRIVE_S
     echo "$DRIVE_NOW" > "$OUT/drive_s.txt"
-    # shellcheck disable=SC2086  # LIMITS and $camera, split on purpose
-    "$BIN/rover-hil" $LIMITS "$@" drive --bus "$OUT/vcan0.yaml" --realtime --duration "$DRIVE_NOW" \
+    DRIVE_LIMITS=$LIMITS
+    if [ -s "$OUT/drive-limits.txt" ]; then
+        DRIVE_LIMITS=""
+        while read -r kv; do DRIVE_LIMITS="$DRIVE_LIMITS --set $kv"; done < "$OUT/drive-limits.txt"
+    fi
+    # shellcheck disable=SC2086  # DRIVE_LIMITS and $camera, split on purpose
+    "$BIN/rover-hil" $DRIVE_LIMITS "$@" drive --bus "$OUT/vcan0.yaml" --realtime --duration "$DRIVE_NOW" \
         $camera --out "$OUT/run" > "$OUT/drive.out" 2> "$OUT/drive.err"
     echo $? > "$OUT/drive.rc"
     stamp drive_done
