@@ -7,14 +7,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rover_hil import config as config_mod
-from rover_hil.bench.procedure import check_bench_config, run_bench, select_motors
-from rover_hil.bench.report import format_report
-from rover_hil.bench.results import TestResult
 from rover_hil.commands import live_args
 from rover_hil.faults import parse_faults
+
+if TYPE_CHECKING:
+    from rover_hil.bench.results import TestResult
 
 
 def register(sub: Any) -> None:
@@ -56,6 +56,11 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # The procedure's modules here, not at the top: `rover-hil` imports every command's
+    # module, and a drive's start-up should not pay for the bench's.
+    from rover_hil.bench.procedure import check_bench_config, run_bench, select_motors
+    from rover_hil.bench.report import format_report
+
     faults = parse_faults(args.inject)
     cfg = config_mod.load(args.config, bus=args.bus, overrides=args.overrides)
     check_bench_config(cfg)

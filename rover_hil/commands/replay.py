@@ -20,7 +20,6 @@ from rover_hil import config as config_mod
 from rover_hil.control.controllers import MODES
 from rover_hil.errors import UsageError
 from rover_hil.telemetry import topics as tp
-from rover_hil.telemetry.reader import RunDirError, read_run
 from rover_hil.telemetry.recorder import CONFIG_NAME
 from rover_hil.telemetry.replay import (
     ReplayInputError,
@@ -103,6 +102,8 @@ def _tolerance(args: argparse.Namespace) -> Tolerance:
 
 def load_run_config(data: Any, run_dir: Path, overrides: list[str]) -> config_mod.Config:
     """The run's Config from its config.yaml (as read_run parsed it) plus overrides."""
+    from rover_hil.telemetry.reader import RunDirError
+
     if data is None:
         raise RunDirError(f"{run_dir}: no readable {CONFIG_NAME}: cannot rebuild the configuration")
     return config_mod.from_dict(data, str(run_dir / CONFIG_NAME), overrides)
@@ -124,6 +125,10 @@ def _path_points(run: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    # The reader (and the `mcap` package's) here, not at the top: `rover-hil` imports every
+    # command's module, and a drive never reads a run back.
+    from rover_hil.telemetry.reader import RunDirError, read_run
+
     tol = _tolerance(args)
     run_dir: Path = args.run_dir
     data = read_run(run_dir, topics=TOPICS)  # RunDirError (a UsageError): one line, exit 2

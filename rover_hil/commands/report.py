@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,7 +26,9 @@ from rover_hil.commands.drive import format_table
 from rover_hil.errors import UsageError
 from rover_hil.runtime.scoring import error_figures
 from rover_hil.telemetry import topics as tp
-from rover_hil.telemetry.reader import RunData, TopicData, read_run
+
+if TYPE_CHECKING:  # the reader (and the `mcap` package's) only when a report runs
+    from rover_hil.telemetry.reader import RunData, TopicData
 
 WHEELS = ("1 FL", "2 RL", "3 RR", "4 FR")
 PLOTS = ("trajectory.png", "errors.png", "slips.png", "wheels.png", "timing.png")
@@ -73,6 +75,7 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rover_hil.sweep import plots as sweep_plots
+    from rover_hil.telemetry.reader import read_run
 
     if sweep_plots.is_sweep_dir(args.run_dir):
         return _sweep_report(args)

@@ -20,15 +20,21 @@ import sys
 import time
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import orjson
 
 from rover_hil.errors import ConfigError, UsageError
-from rover_hil.sweep import grid as grid_mod
-from rover_hil.sweep import results as res
-from rover_hil.sweep import runner
 from rover_hil.yaml_files import read_yaml
+
+if TYPE_CHECKING:
+    from rover_hil.sweep import grid as grid_mod
+    from rover_hil.sweep import results as res
+    from rover_hil.sweep import runner
+
+# The sweep's own modules (grid, results, runner and what they import) are imported by the
+# functions that use them: `rover-hil` registers every command in every process, and a
+# drive's start-up should not pay for them (docs/PERFORMANCE.md, round 4, start-up).
 
 GRID_COPY = "grid.yaml"
 RESULTS = "results.csv"
@@ -36,8 +42,6 @@ AGGREGATE = "aggregate.csv"
 COMPARISONS = "comparisons.csv"
 SWEEP_JSON = "sweep.json"
 RUNS = "runs"
-# The four figures of the paper's tables, printed on the console (all are in the CSVs).
-PRINTED = tuple(res.FIGURE_SUFFIXES)
 
 
 def register(sub: Any) -> None:
@@ -95,6 +99,8 @@ def register(sub: Any) -> None:
 
 # --------------------------------------------------------------------------- validation
 def load_grid(path: Path) -> grid_mod.Grid:
+    from rover_hil.sweep import grid as grid_mod
+
     try:
         data = read_yaml(path)
     except ConfigError as e:
@@ -131,6 +137,8 @@ def check_case(case: grid_mod.Case, config_dir: Path | None) -> None:
 
 
 def _error(case: grid_mod.Case, config_dir: Path | None, cache: dict) -> str | None:
+    from rover_hil.sweep import grid as grid_mod
+
     # The seed only seeds the simulator (the grid checks it is an integer >= 0): cases that
     # differ in nothing else are validated once.
     key = tuple((k, grid_mod._text(v)) for k, v in case.params.items() if k != "seed")
@@ -147,6 +155,8 @@ def validate(grid: grid_mod.Grid, source: Path, config_dir: Path | None) -> None
     """Every case checked before any run starts. A bad value is named by its axis: each
     axis value is tried on a base case (every other axis at its first value) before the
     combinations are, so the line says which axis and value drive refuses."""
+    from rover_hil.sweep import grid as grid_mod
+
     cache: dict = {}
     base = grid.cases[0]
     axes = {k: [] for k in grid.axes}
@@ -266,6 +276,8 @@ def _workers(args: argparse.Namespace) -> int:
 
 
 def _executor(args: argparse.Namespace, workers: int) -> runner.LocalPool | runner.DaskPool:
+    from rover_hil.sweep import runner
+
     if args.scheduler is None:
         if args.shared_out is not None:
             raise UsageError("--shared-out works with --scheduler only")
@@ -287,6 +299,9 @@ def _executor(args: argparse.Namespace, workers: int) -> runner.LocalPool | runn
 
 
 def run(args: argparse.Namespace) -> int:
+    from rover_hil.sweep import results as res
+    from rover_hil.sweep import runner
+
     grid = load_grid(args.grid)
     config_dir = args.config.resolve() if args.config is not None else None
     validate(grid, args.grid, config_dir)
@@ -384,7 +399,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         # The exact figures, and those the grid's reference scores (e.g. the paper's, as its
         # motion capture measured them) so that the comparisons printed are the ones it judges.
-        shown = (*PRINTED, *(f for r in grid.reference for f in (r.get("figures") or {})))
+        # The four figures of the paper's tables are always printed (all are in the CSVs).
+        shown = (
+            *res.FIGURE_SUFFIXES,
+            *(f for r in grid.reference for f in (r.get("figures") or {})),
+        )
         print(res.format_tables(aggs, comps, refs, figures=tuple(dict.fromkeys(shown))))
         for n, o in failed.items():
             print(f"run {n}: {o.status}: {o.detail}")
