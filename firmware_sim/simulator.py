@@ -29,7 +29,6 @@ from typing import Any
 import can
 import numpy as np
 
-from firmware_sim.camera import CameraSim
 from firmware_sim.drives import MotorNodes
 from firmware_sim.mocap import MotionCapture
 from firmware_sim.plant import PlantState, RoverPlant
@@ -128,6 +127,8 @@ class SimRig:
         # Frames are rendered only when someone looks: a run without VO skips the cost.
         sinks = list(camera_sinks)
         self.camera = None
+        if sinks:  # firmware_sim.camera brings OpenCV: imported only for a camera
+            from firmware_sim.camera import CameraSim
         if sinks and self.field is not None:
             self.camera = CameraSim(
                 cfg.sensors.camera,

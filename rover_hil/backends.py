@@ -216,14 +216,17 @@ class _BuiltinSimIO(_IO):
         self._factory = factory
 
     async def _open(self, stack: contextlib.AsyncExitStack) -> None:
-        from drivers.camera import InProcessCamera
         from drivers.can_bus import open_bus
 
         cfg = self.cfg
         factory = self._factory or builtin_simulator()
         sim_bus = open_bus(cfg.bus)
         closing(stack, "far-end bus shutdown", sim_bus.shutdown)
-        camera = InProcessCamera() if self._use_camera else None
+        camera = None
+        if self._use_camera:  # drivers.camera brings OpenCV: a run without camera skips it
+            from drivers.camera import InProcessCamera
+
+            camera = InProcessCamera()
         marks = self.cycle_marks
         extra: dict[str, Any] = {}
         if marks is not None:

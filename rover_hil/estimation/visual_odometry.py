@@ -26,7 +26,6 @@ import functools
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from rover_hil.estimation.estimator import VOIncrement
@@ -123,6 +122,8 @@ def estimate_motion(
     weights the confidence by the agreement. dt_s: the frame interval, if known: it enables
     the speed and yaw-rate gates and the velocity fields.
     """
+    import cv2  # here: the bridge imports this module without a camera too (30 ms)
+
     p = params if params is not None else VOParams()
     _check_image("prev", prev)
     _check_image("curr", curr)
