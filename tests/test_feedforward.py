@@ -75,3 +75,34 @@ def test_cached_result_is_the_same_object() -> None:
     assert feedforward_plan(ROVER, SOIL, np.deg2rad(7), 0.02) is a
     with pytest.raises(ValueError):
         a.steering_rad[0] = 1.0  # read-only arrays: a cached plan cannot be corrupted
+
+
+@pytest.mark.parametrize(
+    "soil_name, deg, steer_max",
+    [
+        ("toyoura", 10.0, None),  # every wheel reachable (a drive's default)
+        ("toyoura", -12.0, None),
+        ("toyoura", 25.0, None),  # some wheels unreachable
+        ("toyoura", 10.0, 5.0),  # none within a tight steering limit
+        ("toyoura-dense", 18.0, None),
+        ("toyoura-table1", 5.0, None),  # no positive thrust at all
+        ("toyoura", 0.0, None),  # level: no steering needed
+    ],
+)
+def test_the_coarse_check_gives_the_plans_verdict(
+    soil_name: str, deg: float, steer_max: float | None
+) -> None:
+    """drive's preflight asks holds_straight_line instead of the whole plan: it must say what
+    the plan says, wheel by wheel and word for word."""
+    from rover_hil.control.feedforward import holds_straight_line
+
+    rover = ROVER
+    if steer_max is not None:
+        rover = dataclasses.replace(
+            ROVER, limits=dataclasses.replace(ROVER.limits, steering_max_deg=steer_max)
+        )
+    soil = config.load_soil(soil_name)
+    plan = feedforward_plan(rover, soil, np.deg2rad(deg), 0.02)
+    reachable, messages = holds_straight_line(rover, soil, np.deg2rad(deg))
+    np.testing.assert_array_equal(reachable, plan.reachable)
+    assert messages == plan.messages

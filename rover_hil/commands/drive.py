@@ -279,7 +279,7 @@ def preflight(args: argparse.Namespace, cfg: Any, faults: list, builtin_sim: boo
 def _slope_check(cfg: Any, mode: str) -> list[str]:
     """The diagram at the simulated slope, before the rover moves: a slope the rover tips
     over on is refused; one the soils cannot hold in a straight line is warned about."""
-    from rover_hil.control.feedforward import feedforward_plan
+    from rover_hil.control.feedforward import holds_straight_line
     from rover_hil.physics.loads import normal_loads
 
     slope_deg = cfg.sim.plant.slope_deg
@@ -292,12 +292,13 @@ def _slope_check(cfg: Any, mode: str) -> list[str]:
             f"{lifted}; `rover-hil diagram --slope {slope_deg:g}`)"
         )
     out = []
-    vd = cfg.control.reference.speed_m_s
     for who, soil in (("the controller's soil", cfg.soil), ("the simulated sand", cfg.sim_soil)):
-        plan = feedforward_plan(cfg.rover, soil, slope, vd)
-        if not plan.messages:
+        # The plan's verdict from its coarse search: the refinement (2/5 of a plan's time,
+        # twice per drive) only places steering angles (docs/PERFORMANCE.md, round 4).
+        reachable, messages = holds_straight_line(cfg.rover, soil, slope)
+        if not messages:
             continue
-        wheels = ", ".join(str(i + 1) for i in np.flatnonzero(~plan.reachable))
+        wheels = ", ".join(str(i + 1) for i in np.flatnonzero(~reachable))
         if who == "the controller's soil" and mode in ("feedforward", "merged"):
             then = (
                 "feed-forward has no counter-steer for them and the run will end with "
@@ -309,7 +310,7 @@ def _slope_check(cfg: Any, mode: str) -> list[str]:
             then = "expect the rover to slide downhill whatever the controller does"
         out.append(
             f"{who} ({soil.name}) cannot hold {slope_deg:g} deg in a straight line (wheels "
-            f"{wheels}; {plan.messages[0]}): {then}"
+            f"{wheels}; {messages[0]}): {then}"
         )
     return out
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -53,8 +54,22 @@ class FeedForwardPlan:
         return np.isfinite(self.steering_rad)
 
 
-@functools.lru_cache(maxsize=64)
-def _plan(rover: RoverConfig, soil: SoilConfig, slope_rad: float, speed_m_s: float):
+class _Coarse(NamedTuple):
+    """Step (4)'s coarse search: everything a plan knows before the refinement."""
+
+    loads: np.ndarray
+    need: np.ndarray
+    coarse: np.ndarray  # slip angles of the coarse grid [rad]
+    carry: np.ndarray
+    s0c: np.ndarray
+    gc: np.ndarray
+    max_fc: np.ndarray
+    max_at: np.ndarray
+    first: np.ndarray  # per wheel, the coarse interval where G crosses the need
+    found: np.ndarray  # per wheel, whether it does within the steering limit
+
+
+def _coarse_search(rover: RoverConfig, soil: SoilConfig, slope_rad: float) -> _Coarse:
     loads = normal_loads(rover, slope_rad)
     need = np.abs(required_cornering_forces(rover, slope_rad))
     limit = np.deg2rad(rover.limits.steering_max_deg)
@@ -66,8 +81,37 @@ def _plan(rover: RoverConfig, soil: SoilConfig, slope_rad: float, speed_m_s: flo
     ib = np.argmax(best, axis=1)
     max_fc = best[np.arange(4), ib]
     max_at = coarse[ib]
-
     i, found = first_crossing(coarse, gc, need)
+    return _Coarse(loads, need, coarse, carry, s0c, gc, max_fc, max_at, i, found)
+
+
+def _messages(
+    rover: RoverConfig, soil: SoilConfig, c: _Coarse, wheels: np.ndarray
+) -> tuple[str, ...]:
+    """Why each of `wheels` has no straight-line plan (from the coarse search's figures)."""
+    messages = []
+    need, max_fc, max_at = c.need, c.max_fc, c.max_at
+    for wh in wheels:
+        name = f"wheel {wh + 1} ({WHEEL_NAMES[wh]})"
+        tail = f"slope not traversable in a straight line with soil {soil.name}"
+        if np.isfinite(max_fc[wh]):
+            messages.append(
+                f"{name}: needs Fc {need[wh]:.1f} N, model gives at most {max_fc[wh]:.1f} N "
+                f"at {np.rad2deg(max_at[wh]):.0f} deg: {tail}"
+            )
+        else:
+            messages.append(
+                f"{name}: needs Fc {need[wh]:.1f} N, model gives no positive thrust at any "
+                f"slip ratio up to {rover.limits.steering_max_deg:.0f} deg: {tail}"
+            )
+    return tuple(messages)
+
+
+@functools.lru_cache(maxsize=64)
+def _plan(rover: RoverConfig, soil: SoilConfig, slope_rad: float, speed_m_s: float):
+    c = _coarse_search(rover, soil, slope_rad)
+    loads, need, coarse, carry, s0c = c.loads, c.need, c.coarse, c.carry, c.s0c
+    i, found = c.first, c.found
     steer = np.full(4, np.nan)
     slip = np.full(4, np.nan)
     at_zero = found & (i == 0)  # no cornering force needed (level ground)
@@ -94,24 +138,30 @@ def _plan(rover: RoverConfig, soil: SoilConfig, slope_rad: float, speed_m_s: flo
     sign = -1.0 if slope_rad < 0 else 1.0
     steer = sign * steer
     rate = speed_m_s * np.cos(steer) / rover.wheel.radius_m
-    messages = []
-    for wh in np.flatnonzero(~np.isfinite(steer)):
-        name = f"wheel {wh + 1} ({WHEEL_NAMES[wh]})"
-        tail = f"slope not traversable in a straight line with soil {soil.name}"
-        if np.isfinite(max_fc[wh]):
-            messages.append(
-                f"{name}: needs Fc {need[wh]:.1f} N, model gives at most {max_fc[wh]:.1f} N "
-                f"at {np.rad2deg(max_at[wh]):.0f} deg: {tail}"
-            )
-        else:
-            messages.append(
-                f"{name}: needs Fc {need[wh]:.1f} N, model gives no positive thrust at any "
-                f"slip ratio up to {rover.limits.steering_max_deg:.0f} deg: {tail}"
-            )
-    arrays = [loads, need, steer, slip, rate, max_fc, max_at]
+    messages = _messages(rover, soil, c, np.flatnonzero(~np.isfinite(steer)))
+    arrays = [loads, need, steer, slip, rate, c.max_fc, c.max_at]
     for a in arrays:
         a.setflags(write=False)
-    return FeedForwardPlan(slope_rad, speed_m_s, *arrays, messages=tuple(messages))
+    return FeedForwardPlan(slope_rad, speed_m_s, *arrays, messages=messages)
+
+
+@functools.lru_cache(maxsize=64)
+def _holds(rover: RoverConfig, soil: SoilConfig, slope_rad: float):
+    c = _coarse_search(rover, soil, slope_rad)
+    c.found.setflags(write=False)
+    return c.found, _messages(rover, soil, c, np.flatnonzero(~c.found))
+
+
+def holds_straight_line(
+    rover: RoverConfig, soil: SoilConfig, slope_rad: float
+) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Which wheels have a straight-line plan on this slope, and the plan's message for each
+    that has none: `feedforward_plan(...).reachable` and `.messages` (at any speed) from the
+    coarse search alone. The refinement that a plan adds only places each steering angle
+    inside a coarse bracket already found (2/5 of a plan's time); a check before a drive
+    (`rover-hil drive`'s preflight) needs no more. Cached like the plan."""
+    key_soil = dataclasses.replace(soil, fit=None)  # the fit record is a dict: unhashable
+    return _holds(rover, key_soil, float(slope_rad))
 
 
 def feedforward_plan(
