@@ -6,7 +6,6 @@ estimate always."""
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import logging
 import math
@@ -27,7 +26,6 @@ from rover_hil.errors import SafetyStop, UsageError
 from rover_hil.faults import check_faults, help_text, parse_faults
 from rover_hil.runtime.outcome import exit_code, why_line
 from rover_hil.sim_sections import SLOPE_LIMIT_DEG
-from rover_hil.telemetry.rundir import LOG_NAME, create_run_dir
 
 log = logging.getLogger(__name__)
 
@@ -372,7 +370,10 @@ def run(args: argparse.Namespace) -> int:
 def _drive(
     args: argparse.Namespace, cfg: Any, path: ReferencePath, io: Any, warnings: list[str], live: Any
 ) -> int:
+    import asyncio
+
     from rover_hil.runtime.session import DriveSession
+    from rover_hil.telemetry.rundir import LOG_NAME, create_run_dir
 
     # From its run directory on a run finishes what it starts: a signal is handed to the
     # supervisor, which stops the motors and finalises every file (early_signals.py).
@@ -420,6 +421,8 @@ def _drive(
 async def _run_with_signals(session: Any) -> dict:
     """The session under asyncio's signal handlers; signals early_signals recorded before
     these handlers were in place are handed to it first."""
+    import asyncio
+
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, session.signal, signal.Signals(sig).name)

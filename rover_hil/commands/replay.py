@@ -20,7 +20,6 @@ from rover_hil import config as config_mod
 from rover_hil.control.controllers import MODES
 from rover_hil.errors import UsageError
 from rover_hil.telemetry import topics as tp
-from rover_hil.telemetry.recorder import CONFIG_NAME
 from rover_hil.telemetry.replay import (
     ReplayInputError,
     Tolerance,
@@ -103,6 +102,7 @@ def _tolerance(args: argparse.Namespace) -> Tolerance:
 def load_run_config(data: Any, run_dir: Path, overrides: list[str]) -> config_mod.Config:
     """The run's Config from its config.yaml (as read_run parsed it) plus overrides."""
     from rover_hil.telemetry.reader import RunDirError
+    from rover_hil.telemetry.recorder import CONFIG_NAME
 
     if data is None:
         raise RunDirError(f"{run_dir}: no readable {CONFIG_NAME}: cannot rebuild the configuration")
