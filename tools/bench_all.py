@@ -84,6 +84,10 @@ def main() -> int:
             ["tools/bench_telemetry.py"] + (["--cycles", "500", "--paced", "150"] if q else []),
         ),
         (
+            "Start-up and shut-down of one rover-hil process",
+            ["tools/bench_startup.py"] + (["--runs", "3"] if q else []),
+        ),
+        (
             "Sweep throughput, overhead and Dask",
             ["tools/bench_sweep.py"] + (["--duration", "4", "--seeds", "2"] if q else []),
         ),

@@ -1,0 +1,145 @@
+"""Fixed cost of one `rover-hil` process: start-up and shut-down around a drive's loops.
+
+Every figure is a child process spawned from here: its wall time from spawn to exit and its
+CPU time (user + sys, the child's own rusage from wait4), best and median of N runs. Cases:
+- `rover-hil drive --path straight --no-camera --duration 0.02` (one sensor cycle: what is
+  left is the process's fixed cost: imports, config, preflight, simulator construction,
+  CANopen bring-up, telemetry files, shut-down);
+- `rover-hil --help` and `rover-hil drive --help` (imports and argument parsing only).
+
+Baselines, measured in the same invocation, runs interleaved with ours:
+- the floor: a bare interpreter importing the third-party libraries a camera-less drive
+  needs (FLOOR below); no drive process can cost less than its libraries;
+- `python -c pass`: the interpreter alone.
+
+`--compare DIR`: the same cases also from another checkout (e.g. a worktree of main with its
+own .venv), run alternately with this one, and each of ours given as a ratio to its figure.
+Both trees get their .pyc files written first (this machine sets PYTHONDONTWRITEBYTECODE,
+and `make` compiles them too), so no run pays for compiling.
+
+Usage: .venv/bin/python tools/bench_startup.py [--runs N] [--compare DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+# A camera-less drive's third-party imports: the CAN stack, the serial lines, the telemetry
+# writer (the Foxglove SDK, protobuf for its descriptors, orjson), the config (PyYAML).
+FLOOR = "import numpy, can, canopen, serial, yaml, orjson, foxglove, google.protobuf.descriptor_pb2"
+NO_VO_LIMIT = ["--set", "control.safety.vo_max_dropout_s=1000000"]
+DRIVE = ["drive", "--path", "straight", "--no-camera", "--duration", "0.02"]
+
+
+def run_child(argv: list[str], cwd: Path) -> tuple[float, float]:
+    """(wall s, CPU s) of one child process; it must exit 0."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(argv, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, ru = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+    proc.stderr.close()
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"{' '.join(argv)} failed: {err.strip()[-400:]}")
+    return wall, ru.ru_utime + ru.ru_stime
+
+
+class Tree:
+    """A checkout with its own .venv: its `rover-hil` and its python."""
+
+    def __init__(self, root: Path, label: str) -> None:
+        self.root, self.label = root, label
+        self.bin = root / ".venv" / "bin"
+        if not (self.bin / "rover-hil").exists():
+            raise SystemExit(f"{root}: no .venv/bin/rover-hil (make .venv/.installed there)")
+        subprocess.run(
+            [str(self.bin / "python"), "-m", "compileall", "-q", "rover_hil", "drivers",
+             "firmware_sim"], cwd=root, check=True, stdout=subprocess.DEVNULL,
+        )  # fmt: skip
+
+    def cases(self, work: Path) -> dict[str, object]:
+        exe = str(self.bin / "rover-hil")
+
+        def drive() -> tuple[float, float]:
+            out = Path(tempfile.mkdtemp(dir=work)) / "run"
+            try:
+                return run_child([exe, *NO_VO_LIMIT, *DRIVE, "--out", str(out)], self.root)
+            finally:
+                shutil.rmtree(out.parent, ignore_errors=True)
+
+        return {
+            "drive 0.02 s, no camera": drive,
+            "rover-hil --help": lambda: run_child([exe, "--help"], self.root),
+            "rover-hil drive --help": lambda: run_child([exe, "drive", "--help"], self.root),
+        }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=5, help="runs of each case (default 5)")
+    ap.add_argument("--compare", type=Path, default=None, metavar="DIR",
+                    help="another checkout (with .venv) to run alternately, e.g. main")  # fmt: skip
+    args = ap.parse_args()
+    ours = Tree(ROOT, "ours")
+    trees = [ours] + ([Tree(args.compare.resolve(), "other")] if args.compare else [])
+    py = str(ours.bin / "python")
+    work = Path(tempfile.mkdtemp(prefix="bench_startup-"))
+    base = {
+        "floor": lambda: run_child([py, "-c", FLOOR], ROOT),
+        "python -c pass": lambda: run_child([py, "-c", "pass"], ROOT),
+    }
+    cases = {t.label: t.cases(work) for t in trees}
+    figures: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    load0 = os.getloadavg()
+    try:
+        for _ in range(args.runs):  # every case once per round: all see the same load
+            for name, fn in base.items():
+                figures.setdefault(("base", name), []).append(fn())
+            for name in cases["ours"]:
+                for t in trees:
+                    figures.setdefault((t.label, name), []).append(cases[t.label][name]())
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    load1 = os.getloadavg()
+
+    def stat(key: tuple[str, str], i: int) -> tuple[float, float]:
+        xs = [f[i] for f in figures[key]]
+        return min(xs), statistics.median(xs)
+
+    print(
+        f"fixed cost of a rover-hil process, {args.runs} runs each, interleaved; child "
+        f"rusage CPU (user+sys) and wall [ms], best / median; load {load0[0]:.2f} -> "
+        f"{load1[0]:.2f}" + (f"; other = {args.compare}" if args.compare else "")
+    )
+    print(f'floor = `python -c "{FLOOR}"`')
+    fb_cpu, fm_cpu = stat(("base", "floor"), 1)
+    for name in base:
+        c, w = stat(("base", name), 1), stat(("base", name), 0)
+        print(f"baseline {name:24s}: CPU {c[0] * 1e3:6.0f} / {c[1] * 1e3:6.0f}  "
+              f"wall {w[0] * 1e3:6.0f} / {w[1] * 1e3:6.0f}")  # fmt: skip
+    for name in cases["ours"]:
+        for t in trees:
+            c, w = stat((t.label, name), 1), stat((t.label, name), 0)
+            line = (
+                f"{t.label:5s} {name:27s}: CPU {c[0] * 1e3:6.0f} / {c[1] * 1e3:6.0f}  "
+                f"wall {w[0] * 1e3:6.0f} / {w[1] * 1e3:6.0f}  ratio CPU to floor "
+                f"{c[0] / fb_cpu:5.2f} / {c[1] / fm_cpu:5.2f}"
+            )
+            if t is not ours:
+                oc = stat(("ours", name), 1)
+                line += f"  ours/other CPU {oc[0] / c[0]:5.2f} / {oc[1] / c[1]:5.2f}"
+            print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
