@@ -6,6 +6,7 @@ estimate always."""
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import math
@@ -394,6 +395,11 @@ def _drive(
                 start_warnings=warnings,
                 live=live,
             )
+            # What is in memory now (modules, config, path) lives as long as the run: frozen,
+            # the full collection the session makes before the loops (runtime/session.py)
+            # walks only what the bring-up made (docs/PERFORMANCE.md, round 4, start-up).
+            # The session unfreezes all at its end; here too, if it never got that far.
+            gc.freeze()
             try:
                 summary = asyncio.run(_run_with_signals(session))
             except SafetyStop as e:  # the drives never came up: no figures, but say why
@@ -401,6 +407,8 @@ def _drive(
                 print(f"run directory: {run_dir}")
                 print(why_line({"exit_reason": "drive_error", "exit_detail": str(e)}))
                 return exit_code("drive_error")
+            finally:
+                gc.unfreeze()
             library = dict(held)
     early_signals.install()  # asyncio put the default handlers back
     for w in summary.get("warnings", [])[len(warnings) :]:
