@@ -16,8 +16,15 @@ from rover_hil import early_signals
 
 if __name__ == "__main__" or sys.argv[0].endswith("rover-hil"):
     early_signals.install(record_only=True)
+    # The imports below and the commands' make only long-lived objects (modules, the
+    # parser): no collection until the command runs (docs/PERFORMANCE.md, round 4,
+    # start-up). Only as the program: a process that imports this module keeps its own.
+    import gc
+
+    gc.disable()
 
 import argparse  # noqa: E402
+import gc  # noqa: E402
 import importlib  # noqa: E402
 import os  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
@@ -33,6 +40,8 @@ from rover_hil.errors import ConfigError, SafetyStop, UsageError  # noqa: E402
 # user's own setting wins.
 for _var in ("OPENCV_THREAD_POOL_ACTIVE_WAIT_WORKER", "OPENCV_THREAD_POOL_ACTIVE_WAIT_MAIN"):
     os.environ.setdefault(_var, "0")
+
+_AS_PROGRAM = __name__ == "__main__" or sys.argv[0].endswith("rover-hil")  # as above
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a tool cut off by `| head`
@@ -132,6 +141,8 @@ def _main(argv: Sequence[str] | None) -> int:
     args = parser.parse_args(argv)
     args.overrides = [*args.overrides, *getattr(args, "sub_overrides", [])]
     logs.setup(args.log_level)
+    if _AS_PROGRAM:
+        gc.enable()  # held off for the imports only
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE

@@ -354,22 +354,37 @@ def prepare(args: argparse.Namespace) -> Prepared:
 
 
 def run(args: argparse.Namespace) -> int:
-    p = prepare(args)
-    cfg, path, warnings = p.cfg, p.path, p.warnings
-    from rover_hil.backends import rover_io  # heavy imports only when driving
-
-    io = rover_io(cfg, p.faults, realtime=args.realtime, camera=not args.no_camera)
-    # Bound before the run directory exists: a taken port is refused with nothing left behind.
-    live = live_args.open_live(args, cfg.control.telemetry)
+    # Start-up (imports, config, preflight, the session's objects) makes objects that live
+    # as long as the run: no collection until _drive freezes them (a young-generation one
+    # every 700 allocations found nothing to free; docs/PERFORMANCE.md, round 4, start-up).
+    collecting = gc.isenabled()
+    gc.disable()
     try:
-        return _drive(args, cfg, path, io, warnings, live)
+        p = prepare(args)
+        cfg, path, warnings = p.cfg, p.path, p.warnings
+        from rover_hil.backends import rover_io  # heavy imports only when driving
+
+        io = rover_io(cfg, p.faults, realtime=args.realtime, camera=not args.no_camera)
+        # Bound before the run directory exists: a taken port is refused, nothing left behind.
+        live = live_args.open_live(args, cfg.control.telemetry)
+        try:
+            return _drive(args, cfg, path, io, warnings, live, collecting)
+        finally:
+            if live is not None:
+                live.close()  # the recorder has closed it already unless the run never started
     finally:
-        if live is not None:
-            live.close()  # the recorder has closed it already unless the run never started
+        if collecting:
+            gc.enable()
 
 
 def _drive(
-    args: argparse.Namespace, cfg: Any, path: ReferencePath, io: Any, warnings: list[str], live: Any
+    args: argparse.Namespace,
+    cfg: Any,
+    path: ReferencePath,
+    io: Any,
+    warnings: list[str],
+    live: Any,
+    collecting: bool,
 ) -> int:
     import asyncio
 
@@ -395,11 +410,13 @@ def _drive(
                 start_warnings=warnings,
                 live=live,
             )
-            # What is in memory now (modules, config, path) lives as long as the run: frozen,
-            # the full collection the session makes before the loops (runtime/session.py)
-            # walks only what the bring-up made (docs/PERFORMANCE.md, round 4, start-up).
-            # The session unfreezes all at its end; here too, if it never got that far.
+            # What is in memory now (modules, config, path, session) lives as long as the
+            # run: frozen, the full collection the session makes before the loops
+            # (runtime/session.py) walks only what the bring-up makes. The session unfreezes
+            # all at its end; here too, if it never got that far.
             gc.freeze()
+            if collecting:
+                gc.enable()
             try:
                 summary = asyncio.run(_run_with_signals(session))
             except SafetyStop as e:  # the drives never came up: no figures, but say why
