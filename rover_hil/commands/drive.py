@@ -6,7 +6,7 @@ estimate always."""
 from __future__ import annotations
 
 import argparse
-import asyncio
+import gc
 import json
 import logging
 import math
@@ -27,7 +27,6 @@ from rover_hil.errors import SafetyStop, UsageError
 from rover_hil.faults import check_faults, help_text, parse_faults
 from rover_hil.runtime.outcome import exit_code, why_line
 from rover_hil.sim_sections import SLOPE_LIMIT_DEG
-from rover_hil.telemetry.rundir import LOG_NAME, create_run_dir
 
 log = logging.getLogger(__name__)
 
@@ -279,7 +278,7 @@ def preflight(args: argparse.Namespace, cfg: Any, faults: list, builtin_sim: boo
 def _slope_check(cfg: Any, mode: str) -> list[str]:
     """The diagram at the simulated slope, before the rover moves: a slope the rover tips
     over on is refused; one the soils cannot hold in a straight line is warned about."""
-    from rover_hil.control.feedforward import feedforward_plan
+    from rover_hil.control.feedforward import holds_straight_line
     from rover_hil.physics.loads import normal_loads
 
     slope_deg = cfg.sim.plant.slope_deg
@@ -292,12 +291,13 @@ def _slope_check(cfg: Any, mode: str) -> list[str]:
             f"{lifted}; `rover-hil diagram --slope {slope_deg:g}`)"
         )
     out = []
-    vd = cfg.control.reference.speed_m_s
     for who, soil in (("the controller's soil", cfg.soil), ("the simulated sand", cfg.sim_soil)):
-        plan = feedforward_plan(cfg.rover, soil, slope, vd)
-        if not plan.messages:
+        # The plan's verdict from its coarse search: the refinement (2/5 of a plan's time,
+        # twice per drive) only places steering angles (docs/PERFORMANCE.md, round 4).
+        reachable, messages = holds_straight_line(cfg.rover, soil, slope)
+        if not messages:
             continue
-        wheels = ", ".join(str(i + 1) for i in np.flatnonzero(~plan.reachable))
+        wheels = ", ".join(str(i + 1) for i in np.flatnonzero(~reachable))
         if who == "the controller's soil" and mode in ("feedforward", "merged"):
             then = (
                 "feed-forward has no counter-steer for them and the run will end with "
@@ -309,7 +309,7 @@ def _slope_check(cfg: Any, mode: str) -> list[str]:
             then = "expect the rover to slide downhill whatever the controller does"
         out.append(
             f"{who} ({soil.name}) cannot hold {slope_deg:g} deg in a straight line (wheels "
-            f"{wheels}; {plan.messages[0]}): {then}"
+            f"{wheels}; {messages[0]}): {then}"
         )
     return out
 
@@ -354,24 +354,42 @@ def prepare(args: argparse.Namespace) -> Prepared:
 
 
 def run(args: argparse.Namespace) -> int:
-    p = prepare(args)
-    cfg, path, warnings = p.cfg, p.path, p.warnings
-    from rover_hil.backends import rover_io  # heavy imports only when driving
-
-    io = rover_io(cfg, p.faults, realtime=args.realtime, camera=not args.no_camera)
-    # Bound before the run directory exists: a taken port is refused with nothing left behind.
-    live = live_args.open_live(args, cfg.control.telemetry)
+    # Start-up (imports, config, preflight, the session's objects) makes objects that live
+    # as long as the run: no collection until _drive freezes them (a young-generation one
+    # every 700 allocations found nothing to free; docs/PERFORMANCE.md, round 4, start-up).
+    collecting = gc.isenabled()
+    gc.disable()
     try:
-        return _drive(args, cfg, path, io, warnings, live)
+        p = prepare(args)
+        cfg, path, warnings = p.cfg, p.path, p.warnings
+        from rover_hil.backends import rover_io  # heavy imports only when driving
+
+        io = rover_io(cfg, p.faults, realtime=args.realtime, camera=not args.no_camera)
+        # Bound before the run directory exists: a taken port is refused, nothing left behind.
+        live = live_args.open_live(args, cfg.control.telemetry)
+        try:
+            return _drive(args, cfg, path, io, warnings, live, collecting)
+        finally:
+            if live is not None:
+                live.close()  # the recorder has closed it already unless the run never started
     finally:
-        if live is not None:
-            live.close()  # the recorder has closed it already unless the run never started
+        if collecting:
+            gc.enable()
 
 
 def _drive(
-    args: argparse.Namespace, cfg: Any, path: ReferencePath, io: Any, warnings: list[str], live: Any
+    args: argparse.Namespace,
+    cfg: Any,
+    path: ReferencePath,
+    io: Any,
+    warnings: list[str],
+    live: Any,
+    collecting: bool,
 ) -> int:
+    import asyncio
+
     from rover_hil.runtime.session import DriveSession
+    from rover_hil.telemetry.rundir import LOG_NAME, create_run_dir
 
     # From its run directory on a run finishes what it starts: a signal is handed to the
     # supervisor, which stops the motors and finalises every file (early_signals.py).
@@ -392,6 +410,13 @@ def _drive(
                 start_warnings=warnings,
                 live=live,
             )
+            # What is in memory now (modules, config, path, session) lives as long as the
+            # run: frozen, the full collection the session makes before the loops
+            # (runtime/session.py) walks only what the bring-up makes. The session unfreezes
+            # all at its end; here too, if it never got that far.
+            gc.freeze()
+            if collecting:
+                gc.enable()
             try:
                 summary = asyncio.run(_run_with_signals(session))
             except SafetyStop as e:  # the drives never came up: no figures, but say why
@@ -399,6 +424,8 @@ def _drive(
                 print(f"run directory: {run_dir}")
                 print(why_line({"exit_reason": "drive_error", "exit_detail": str(e)}))
                 return exit_code("drive_error")
+            finally:
+                gc.unfreeze()
             library = dict(held)
     early_signals.install()  # asyncio put the default handlers back
     for w in summary.get("warnings", [])[len(warnings) :]:
@@ -419,6 +446,8 @@ def _drive(
 async def _run_with_signals(session: Any) -> dict:
     """The session under asyncio's signal handlers; signals early_signals recorded before
     these handlers were in place are handed to it first."""
+    import asyncio
+
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, session.signal, signal.Signals(sig).name)
