@@ -193,6 +193,11 @@ class State(Enum):
     FAULT_REACTION_ACTIVE = "FAULT REACTION ACTIVE"
     FAULT = "FAULT"
 
+    # Enum's own __hash__ is a Python function (hash of the name); the members are singletons
+    # compared by identity, so the identity hash is the same relation at C speed. The drives
+    # and the master look states up in sets and dicts some 40 times per SYNC.
+    __hash__ = object.__hash__
+
 
 # (mask, value, state): CiA 402 statusword patterns, bits 0-3, 5, 6.
 STATE_PATTERNS: tuple[tuple[int, int, State], ...] = (

@@ -484,11 +484,20 @@ class Channels:
     def __init__(self, context: Any) -> None:
         self.context = context
         self._by_topic: dict[str, Any] = {}
+        # topic -> its channel's SDK log(bytes, log_time, sink_id): what Channel.log calls for
+        # bytes after its Python type checks (a dozen messages per 50 Hz cycle, on the
+        # writer thread that shares the GIL with the cycle)
+        self._log_bytes: dict[str, Callable[[bytes, int, None], None]] = {}
 
     def log(self, topic: str, schema_name: str | None, t_ns: int, data: bytes) -> None:
+        log_bytes = self._log_bytes.get(topic)
+        if log_bytes is not None and type(data) is bytes:
+            log_bytes(data, t_ns, None)
+            return
         ch = self._by_topic.get(topic)
         if ch is None:
             ch = self._by_topic[topic] = self._open(topic, schema_name, data)
+            self._log_bytes[topic] = ch.base.log
         ch.log(data, log_time=t_ns)
 
     def _open(self, topic: str, schema_name: str | None, data: bytes) -> Any:
