@@ -181,8 +181,17 @@ class _ErrorListener(can.Listener):
 
     def __init__(self, master: MotorController) -> None:
         self.master = master
+        # The TPDO COB-IDs of our nodes (16 frames per SYNC): the checks below find nothing
+        # in a classic frame of one of them, whatever its data, so they are not made.
+        self._tpdo_cobs = frozenset(
+            (func << 7) | node for func in (0x3, 0x5, 0x7, 0x9) for node in master.nodes
+        )
 
     def on_message_received(self, msg: can.Message) -> None:
+        if msg.arbitration_id in self._tpdo_cobs and not (
+            msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame or msg.is_fd
+        ):
+            return
         if msg.is_error_frame:
             kind = "bus_off" if msg.arbitration_id & CAN_ERR_BUSOFF else "bus_error"
             self.master._emit(kind, None, f"error frame 0x{msg.arbitration_id:X} {msg.data.hex()}")
@@ -224,7 +233,13 @@ class _ReceivedCounter(can.Listener):
 
     def on_message_received(self, msg: can.Message) -> None:
         if msg.is_rx:
-            self.master._count_received()
+            # the master's count, in place (a call fewer on every frame of the other nodes)
+            m = self.master
+            with m._lock:
+                m._received += 1
+                wake = m._received >= m._received_target
+            if wake:
+                m._waiters.wake_all()
 
     __call__ = on_message_received
 
@@ -567,13 +582,6 @@ class MotorController:
 
         done = await self._waiters.wait(check, limit_s)
         return self.feedback() if done else None
-
-    def _count_received(self) -> None:
-        with self._lock:
-            self._received += 1
-            wake = self._received >= self._received_target
-        if wake:
-            self._waiters.wake_all()
 
     def feedback(self) -> MotorFeedback:
         dn, sn = self._drive_nodes, self._steer_nodes

@@ -25,11 +25,15 @@ class CanLogListener(can.Listener):
 
     def __init__(self, sink: Callable[[can.Message], None]) -> None:
         self._sink = sink
+        # The sink itself as this listener's method: what a Notifier (or the in-process bus's
+        # dispatch) looks up and calls per frame is then the sink, one Python call fewer.
+        self.on_message_received = sink  # type: ignore[method-assign]
 
     def on_message_received(self, msg: can.Message) -> None:
         self._sink(msg)
 
-    __call__ = on_message_received  # what the Notifier calls: one Python call fewer a frame
+    def __call__(self, msg: can.Message) -> None:  # Listener.__call__: the sink, at once
+        self._sink(msg)
 
     def on_error(self, exc: Exception) -> None:  # the Notifier's thread died on `exc`
         log.error("CAN notifier error while logging: %s", exc)
