@@ -127,6 +127,19 @@ class _LossyNetwork(canopen.Network):
             self.frames_sent += 1
         self.check()
 
+    def send_messages(self, frames: list[tuple[int, bytes]]) -> None:
+        """send_message() of each (can_id, data) in order (a SYNC's 16 TPDOs), under one hold
+        of the send lock and with one check() after them, not one of each per frame."""
+        with self.send_lock:
+            for can_id, data in frames:
+                if self.loss and self._lost():
+                    continue
+                self.bus.send(
+                    can.Message(is_extended_id=can_id > 0x7FF, arbitration_id=can_id, data=data)
+                )
+                self.frames_sent += 1
+        self.check()
+
     def sent(self) -> int:
         """Frames sent so far (all of them queued on the bus)."""
         with self.send_lock:
@@ -997,8 +1010,7 @@ class MotorNodes:
                     pdo.count = 0
                     values = [sample() for sample in pdo.samplers]
                     out.append((pdo.cob_id, pdo.struct.pack(*values)))
-        for cob, payload in out:  # send outside the lock: the supervisor may need it
-            self.network.send_message(cob, payload)
+        self.network.send_messages(out)  # outside the lock: the supervisor may need it
         # LocalNode's heartbeat timer is a Python thread; when the simulator shares a process
         # with a busy bridge (accelerated lockstep) it wakes later than a consumer's timeout
         # (docs/protocol.md, Heartbeat). A real drive's heartbeat comes from a hardware

@@ -111,6 +111,8 @@ class MutePdos:
         self.net = rig.drives.network
         self._send = self.net.send_message
         self.net.send_message = self.send
+        self._send_all = self.net.send_messages  # a SYNC's TPDOs go out through this one
+        self.net.send_messages = self.send_all
         self.until: int | None = None
         self.dropped = 0
 
@@ -118,11 +120,18 @@ class MutePdos:
         if self.until is None:
             self.until = self.rig.sync_count + self.syncs
 
-    def send(self, can_id: int, data: bytes, remote: bool = False) -> None:
+    def _muted(self, can_id: int) -> bool:
         if self.until is not None and can_id in self.cobs and self.rig.sync_count <= self.until:
             self.dropped += 1
-            return
-        self._send(can_id, data, remote)
+            return True
+        return False
+
+    def send(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        if not self._muted(can_id):
+            self._send(can_id, data, remote)
+
+    def send_all(self, frames: list[tuple[int, bytes]]) -> None:
+        self._send_all([(can_id, data) for can_id, data in frames if not self._muted(can_id)])
 
 
 class Progress:
