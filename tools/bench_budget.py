@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -46,6 +48,7 @@ COMPONENT = {
     "MainThread": "event loop: sensor loop, estimator, supervisor, telemetry taps, SYNC",
     "control-compute": "controller (5 Hz, off the loop)",
     "asyncio": "visual odometry (executor)",
+    "vo-worker": "visual odometry (worker thread)",
     "telemetry-writer": "telemetry writer (MCAP, can.log)",
     "can receive: master": "CAN master receive (TPDOs, heartbeats)",
     "master-heartbeat": "CAN master heartbeat timer",
@@ -64,6 +67,24 @@ def _component(thread: str) -> str:
 POOL = "other (native python)"  # OpenCV's pool threads, by their kernel name
 
 
+def _switches() -> dict[int, tuple[str, int]]:
+    """Voluntary context switches (a thread's sleeps, i.e. its wakes) of every thread of this
+    process now: tid -> (name, count). A thread wake costs 30-90 us of CPU on this VM
+    (docs/PERFORMANCE.md, "Round 3: the bridge's CPU in real time")."""
+    names = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
+    out: dict[int, tuple[str, int]] = {}
+    for entry in os.scandir("/proc/self/task"):
+        tid = int(entry.name)
+        try:
+            status = Path(f"/proc/self/task/{tid}/status").read_text()
+        except OSError:
+            continue
+        for line in status.splitlines():
+            if line.startswith("voluntary_ctxt_switches:"):
+                out[tid] = (names.get(tid, "native python"), int(line.split()[1]))
+    return out
+
+
 def measure(out: Path, duration: float, vo_opencv: bool = True) -> dict:
     """One real-time drive; `vo_opencv` False: VO's estimate_motion rejects every frame pair
     at once (no OpenCV work), for the render's share of OpenCV's pool."""
@@ -80,8 +101,8 @@ def measure(out: Path, duration: float, vo_opencv: bool = True) -> dict:
     try:
         wall, s = run_loops(
             argv,
-            on_start=lambda: box.setdefault("sampler", ThreadCPU(0.05).start()),
-            on_end=lambda: box.setdefault("cpu", box["sampler"].stop()),
+            on_start=lambda: box.update(sw0=_switches(), sampler=ThreadCPU(0.05).start()),
+            on_end=lambda: box.update(cpu=box["sampler"].stop(), sw1=_switches()),
         )
     finally:
         vo_worker.estimate_motion = estimate
@@ -94,8 +115,17 @@ def measure(out: Path, duration: float, vo_opencv: bool = True) -> dict:
             continue
         comp = _component(group(thread))
         bridge[comp] = bridge.get(comp, 0.0) + sec
+    # Wakes of the threads alive at the loops' end (the bridge's all are; one started with
+    # the loops counts from its start), per component.
+    wakes: dict[str, int] = {}
+    for tid, (name, n1) in box["sw1"].items():
+        if any(name.startswith(k) for k in NOT_BRIDGE):
+            continue
+        comp = _component(group(name))
+        wakes[comp] = wakes.get(comp, 0) + n1 - box["sw0"].get(tid, (name, 0))[1]
     return {
         "wall_s": box["wall_s"],
+        "bridge_wakes": wakes,
         "rover_s": s["duration_s"],
         "exit": s["exit_reason"],
         "vo_frames": s.get("vo", {}).get("frames"),
@@ -135,8 +165,18 @@ def main() -> int:
         f"{r['sensor_hz']:g} Hz, "
         f"{r['sensor_overruns']} overruns); run in {tmp}"
     )
+    cycles = max(r["sensor_cycles"], 1)
     for comp, sec in sorted(r["bridge_cpu_s"].items(), key=lambda kv: -kv[1]):
-        print(f"  {comp:62s} {sec / wall:6.2%} of a core  ({sec:6.2f} s)")
+        wakes = r["bridge_wakes"].get(comp)
+        per = f"{wakes / cycles:5.2f}" if wakes is not None else "    -"
+        print(
+            f"  {comp:62s} {sec / wall:6.2%} of a core  ({sec:6.2f} s, "
+            f"{sec / cycles * 1e3:5.2f} ms/cycle)  wakes/cycle {per}"
+        )
+    print(
+        f"  per sensor cycle: {total / cycles * 1e3:.2f} ms CPU, "
+        f"{sum(r['bridge_wakes'].values()) / cycles:.2f} voluntary switches of the bridge's threads"
+    )
     print(
         f"bridge total: baseline one core for {wall:.1f} s wall, ours {share:6.2%} of it "
         f"({total:.2f} s CPU), ratio to goal {GOAL_SHARE:.0%}: {share / GOAL_SHARE:5.2f}  "
