@@ -3,7 +3,10 @@
 Every source keeps only the LATEST frame (no queue of stale frames): `latest()` returns it
 without blocking, `await wait_newer(after_seq, timeout_s)` waits for a frame newer than the
 one the caller already has. Capture runs in a dedicated thread per source; waiting asyncio
-tasks are woken with call_soon_threadsafe, so nothing blocks the event loop.
+tasks are woken with call_soon_threadsafe, so nothing blocks the event loop. A consumer with
+a thread of its own (the VO worker) takes each frame through `add_listener(fn)` instead: fn
+runs in the delivering thread, so the frame reaches that thread without a wake of the event
+loop on the way (docs/PERFORMANCE.md, "Round 4: fewer wakes in real time").
 
 Images are 2-D uint8 grey, axes as in docs/protocol.md "Camera socket" (columns = body +x,
 rows = body -y). Timestamps are seconds: the driver's (V4L2 buffer time, CLOCK_MONOTONIC on
@@ -14,6 +17,7 @@ from __future__ import annotations
 
 import abc
 import contextlib
+import logging
 import socket
 import threading
 import time
@@ -28,6 +32,8 @@ from drivers.camera_frames import CameraError, Frame, FrameDecoder
 from drivers.thread_waiters import KEEP_WAITING, ThreadWaiters
 from rover_hil.sections import Camera as CameraConfig
 
+log = logging.getLogger(__name__)
+
 __all__ = ["CameraSource", "InProcessCamera", "SocketCamera", "V4L2Camera"]
 
 
@@ -40,11 +46,26 @@ class _LatestSlot:
         self._frame: Frame | None = None
         self._error: CameraError | None = None
         self._waiters = ThreadWaiters(self._lock)
+        self._listeners: tuple[Callable[[Frame], None], ...] = ()  # replaced, never changed
 
     def put(self, frame: Frame) -> None:
         with self._lock:
             self._frame = frame
+            listeners = self._listeners
+        for fn in listeners:
+            try:
+                fn(frame)
+            except Exception as e:  # a consumer's failure must not stop the capture
+                log.warning("camera frame listener %r failed: %s", fn, e)
         self._waiters.wake_all()
+
+    def add_listener(self, fn: Callable[[Frame], None]) -> None:
+        with self._lock:
+            self._listeners = (*self._listeners, fn)
+
+    def remove_listener(self, fn: Callable[[Frame], None]) -> None:
+        with self._lock:
+            self._listeners = tuple(f for f in self._listeners if f is not fn)
 
     def fail(self, error: CameraError) -> None:
         with self._lock:
@@ -88,6 +109,14 @@ class CameraSource(abc.ABC):
     def latest(self) -> Frame | None:
         """The newest frame, or None before the first one."""
         return self._slot.latest()
+
+    def add_listener(self, fn: Callable[[Frame], None]) -> None:
+        """Call fn(frame) with every new frame, in the thread that delivers it (keep it
+        short: it delays the capture); an exception it raises is logged, not raised."""
+        self._slot.add_listener(fn)
+
+    def remove_listener(self, fn: Callable[[Frame], None]) -> None:
+        self._slot.remove_listener(fn)
 
     async def wait_newer(self, after_seq: int, timeout_s: float) -> Frame | None:
         """The first frame with seq > after_seq, or None after timeout_s.

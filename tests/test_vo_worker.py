@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -129,7 +130,7 @@ def test_lockstep_frames_are_processed_by_the_sensor_step_after_its_gyro() -> No
     async def main() -> list:
         vo = VOWorker(cam, 0.2, shape=(240, 320), params=config.load().sensors.vo, lockstep=True)
         vo.start()
-        assert vo._task is None
+        assert vo._thread is None
         first = cam.push(*frames[0])
         vo.process_delivered()
         second = cam.push(*frames[1])
@@ -146,37 +147,57 @@ def test_lockstep_frames_are_processed_by_the_sensor_step_after_its_gyro() -> No
     assert len(results) == 1 and "disagrees with gyro" in results[0][2].reason
 
 
-class _CancelSwallowingCamera:
-    """A camera whose wait loses the first cancel (as Python 3.11's wait_for can when the
-    awaited future completes at the same moment) and then keeps delivering frames."""
+def test_stop_ends_the_worker_thread_waiting_or_estimating() -> None:
+    """Real time: stop() ends the worker thread at once while it waits for a frame (no frame
+    ever came), and after its estimate when one is under way."""
+    cam = InProcessCamera()
+    cam.start()
+    frames = _sand(2, 0.0005)
 
-    def __init__(self, frame: object) -> None:
-        self.frame, self.swallowed = frame, 0
+    async def main() -> tuple[bool, bool, int]:
+        idle = VOWorker(cam, 0.2, shape=(240, 320))
+        idle.start()
+        await asyncio.sleep(0.02)
+        await asyncio.wait_for(idle.stop(), 5.0)
+        busy = VOWorker(cam, 0.2, shape=(240, 320), params=config.load().sensors.vo)
+        busy.start()
+        for img, ts in frames:
+            cam.push(img, ts)
+        await asyncio.wait_for(busy.stop(), 5.0)  # a pair may be in estimate_motion now
+        return idle._thread.is_alive(), busy._thread.is_alive(), len(busy.take())
 
-    async def wait_newer(self, after_seq: int, timeout_s: float) -> object:
-        try:
-            await asyncio.sleep(0.01)
-        except asyncio.CancelledError:
-            self.swallowed += 1
-            if self.swallowed > 1:
-                raise
-        return None  # nothing new: the worker waits again
-
-    def latest(self) -> object:
-        return None
+    idle_alive, busy_alive, n = asyncio.run(main())
+    assert not idle_alive and not busy_alive and n <= 1
 
 
-def test_stop_ends_the_worker_even_if_a_cancel_is_lost() -> None:
-    cam = _CancelSwallowingCamera(None)
+def test_a_frame_delivered_before_the_start_is_processed_and_recorded_in_take() -> None:
+    """The worker starts from the camera's newest frame; on_frame (the recorder's, not
+    thread-safe) is called by take(), in the caller's thread, not in the worker's."""
+    cam = InProcessCamera()
+    cam.start()
+    frames = _sand(2, 0.0005)
+    cam.push(*frames[0])
+    recorded: list = []
 
-    async def main() -> bool:
-        vo = VOWorker(cam, 0.2)
+    def on_frame(frame: object) -> None:
+        recorded.append((frame.seq, threading.current_thread().name))
+
+    async def main() -> list:
+        vo = VOWorker(cam, 0.2, on_frame, shape=(240, 320), params=config.load().sensors.vo)
         vo.start()
-        await asyncio.sleep(0.05)
-        await asyncio.wait_for(vo.stop(), 5.0)  # before the fix: waited for ever
-        return vo._task.done()
+        await vo.caught_up(5.0)
+        assert recorded == []  # not from the worker's thread
+        first = vo.take()
+        cam.push(*frames[1])
+        await vo.caught_up(5.0)
+        out = first + vo.take()
+        await vo.stop()
+        return out
 
-    assert asyncio.run(main()) and cam.swallowed == 2
+    results = asyncio.run(main())
+    here = threading.current_thread().name
+    assert recorded == [(1, here), (2, here)]
+    assert len(results) == 1 and results[0][2].ok
 
 
 class _BehindCamera:

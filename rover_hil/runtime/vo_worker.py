@@ -1,7 +1,16 @@
 """Visual odometry off the loops: the camera's frames, pair by pair, through
 rover_hil.estimation.visual_odometry.estimate_motion in a worker thread (OpenCV releases the
 GIL); the sensor loop takes the increments each cycle (rover_hil/runtime/bridge.py). In
-lockstep the sensor step runs each frame's estimate itself: it waits for it anyway."""
+lockstep the sensor step runs each frame's estimate itself: it waits for it anyway.
+
+In real time the worker is one dedicated thread that the camera hands each frame to
+(CameraSource.add_listener), not an asyncio task with run_in_executor: a frame then costs
+one thread wake (this thread's) instead of two event-loop wakes (the frame, the result) and
+a wake of whichever of the default pool's threads comes next, cold (docs/PERFORMANCE.md,
+"Round 4: fewer wakes in real time"). What the thread shares with the loop (the gyro rates
+fed, the results, the frames for `on_frame`) passes under one lock; `on_frame` (the
+recorder's) is called in the loop's thread, from take().
+"""
 
 from __future__ import annotations
 
@@ -54,44 +63,66 @@ class VOWorker:
         self.exec_ms: list[float] = []
         self.rejected = 0
         self._prev = None
-        self._task: asyncio.Task | None = None
-        # The one waiter mechanism of the drivers (it waits through asyncio.wait, which keeps a
-        # stop's cancel that Python 3.11's wait_for could drop as progress is made).
+        self._thread: threading.Thread | None = None
+        # Shared by the worker thread and the loop: _gyro_rates, results, _seen; and the
+        # thread's wake-up (_newest, _stopping), so that a stop cannot slip between its check
+        # and its wait.
+        self._lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)
+        self._newest: Any = None  # the newest frame the camera handed over
+        self._stopping = False
+        self._seen: list[Any] = []  # frames begun in the thread, for on_frame in take()
+        self.error: BaseException | None = None  # what ended the worker thread, if anything
         self._progress = ThreadWaiters(threading.Lock())
 
     def start(self) -> None:
-        if not self.lockstep:  # in lockstep the sensor step calls process_delivered()
-            self._task = asyncio.create_task(self._run())
+        if self.lockstep:  # the sensor step calls process_delivered()
+            return
+        self._newest = self.camera.latest()  # a frame delivered before the start counts
+        self.camera.add_listener(self._frame_arrived)
+        self._thread = threading.Thread(target=self._run, name="vo-worker", daemon=True)
+        self._thread.start()
 
     def feed_gyro(self, yaw_rate_rad_s: float) -> None:
         """A new gyro sample of the sensor loop (raw rate, rad/s)."""
-        self._gyro_rates.append(float(yaw_rate_rad_s))
+        with self._lock:
+            self._gyro_rates.append(float(yaw_rate_rad_s))
 
     def _gyro_dyaw(self, span_s: float) -> float | None:
-        rates, self._gyro_rates = self._gyro_rates, []
+        with self._lock:
+            rates, self._gyro_rates = self._gyro_rates, []
         if not rates or span_s <= 0:
             return None  # no gyro sample in the interval: nothing to agree with
         return sum(rates) / len(rates) * span_s
 
-    async def _run(self) -> None:
+    def _frame_arrived(self, frame: Any) -> None:
+        """The camera's thread: a new frame (only the newest is kept, as the camera does)."""
+        with self._lock:
+            self._newest = frame
+            self._arrived.notify()
+
+    def _run(self) -> None:
         try:
-            await self._frames()
+            while True:
+                with self._lock:
+                    while not self._stopping and (
+                        self._newest is None or self._newest.seq <= self.processed_seq
+                    ):
+                        self._arrived.wait()
+                    if self._stopping:
+                        return
+                    frame = self._newest
+                pair = self._begin(frame)
+                if pair is None:
+                    continue
+                span, args = pair
+                w0 = time.perf_counter()
+                self._end(frame, span, estimate_motion(*args), w0)
+        except Exception as e:  # as the task it replaces: VO ends, the run goes on without
+            self.error = e
+            log.error("visual odometry worker failed: %s", e)
         finally:
             self._progress.wake_all()  # a caller of caught_up() learns that the worker ended
-
-    async def _frames(self) -> None:
-        loop = asyncio.get_running_loop()
-        while True:
-            frame = await self.camera.wait_newer(self.processed_seq, 0.5)
-            if frame is None:
-                continue
-            pair = self._begin(frame)
-            if pair is None:
-                continue
-            span, args = pair
-            w0 = time.perf_counter()
-            est = await loop.run_in_executor(None, estimate_motion, *args)
-            self._end(frame, span, est, w0)
 
     def process_delivered(self) -> None:
         """Lockstep: the camera's newest frame, if not processed yet, processed here and now
@@ -121,13 +152,19 @@ class VOWorker:
             if self.bad_frames == 1:
                 log.warning("camera frame %d rejected: %s", frame.seq, bad)
             self._prev = None
-            self._gyro_rates = []
+            with self._lock:
+                self._gyro_rates = []
             self._done(frame.seq)
             return None
         if self.on_frame is not None:
-            self.on_frame(frame)
+            if self._thread is None:
+                self.on_frame(frame)
+            else:  # the recorder is the loop's: take() calls it there
+                with self._lock:
+                    self._seen.append(frame)
         if self._prev is None:
-            self._gyro_rates = []
+            with self._lock:
+                self._gyro_rates = []
             self._prev = frame
             self._done(frame.seq)
             return None
@@ -147,7 +184,8 @@ class VOWorker:
         self.exec_ms.append((time.perf_counter() - w0) * 1e3)
         if not est.ok:
             self.rejected += 1
-        self.results.append((frame.timestamp_s, span, est))
+        with self._lock:
+            self.results.append((frame.timestamp_s, span, est))
         self._prev = frame
         self._done(frame.seq)
 
@@ -175,21 +213,30 @@ class VOWorker:
             latest = self.camera.latest()
             if latest is None or latest.seq <= self.processed_seq:
                 return True
-            if self._task is not None and self._task.done():
+            if self._thread is not None and not self._thread.is_alive():
                 return False
             return KEEP_WAITING
 
         return bool(await self._progress.wait(check, limit_s))
 
     def take(self) -> list[tuple[float, float, VOEstimate]]:
-        out, self.results = self.results, []
+        """The increments since the last call; the frames the worker thread began since then
+        go to on_frame first (in this, the loop's, thread)."""
+        with self._lock:
+            out, self.results = self.results, []
+            seen, self._seen = self._seen, []
+        for frame in seen:
+            self.on_frame(frame)  # type: ignore[misc]  (only queued with an on_frame)
         return out
 
     async def stop(self) -> None:
-        # Cancelled until it has ended: a cancel can be lost inside a library's wait (Python
-        # 3.11's wait_for), and one lost cancel must not keep the run from ending.
-        while self._task is not None and not self._task.done():
-            self._task.cancel()
-            await asyncio.wait((self._task,), timeout=0.5)
-        if self._task is not None:
-            await asyncio.gather(self._task, return_exceptions=True)
+        """Ends the worker thread: at once when it waits for a frame, after the estimate it
+        is in otherwise (waited for in a helper thread, not in the loop)."""
+        thread = self._thread
+        if thread is None:
+            return
+        self.camera.remove_listener(self._frame_arrived)
+        with self._lock:
+            self._stopping = True
+            self._arrived.notify()
+        await asyncio.to_thread(thread.join)
