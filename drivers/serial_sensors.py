@@ -1,6 +1,6 @@
 """Async-facing readers of the serial yaw gyro and inclinometer.
 
-One reader thread per port does blocking pyserial reads with a short timeout (so the event
+One reader thread per port does blocking pyserial reads with a time-out (so the event
 loop never blocks on serial I/O; pyserial-asyncio 0.6 does, see docs/facts.md), feeds the
 bytes to the pure decoder of drivers/serial_frames.py, stamps samples with time.monotonic()
 on receipt, keeps the latest one and wakes asyncio waiters with call_soon_threadsafe.
@@ -53,9 +53,12 @@ log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 
-# Bounds how long close() waits for the reader thread and how often it re-checks its stop
-# flag; it adds no latency to data (a read returns as soon as a byte has arrived).
-READ_TIMEOUT_S = 0.02
+# How often an idle reader re-checks its stop flag; close() ends a blocked read at once with
+# cancel_read() where the port has it (pyserial's posix ports, inprocess://), so this bounds
+# close() only on ports without (loop://). It adds no latency to data (a read returns as soon
+# as a byte has arrived), and every time-out is a wake for nothing: at 0.02 s, half a wake per
+# 50 Hz frame on a 50 Hz line (docs/PERFORMANCE.md, "Round 4: fewer wakes in real time").
+READ_TIMEOUT_S = 0.25
 # After a read error (device unplugged, pty master gone), wait this long before retrying so
 # a dead port does not spin a core.
 RETRY_DELAY_S = 0.1
@@ -168,6 +171,11 @@ class SerialSensor(Generic[T]):
                 if ser is None or not ser.is_open:
                     raise serial.SerialException("port is closed")
                 data = ser.read(ser.in_waiting or 1)
+                # A read that waited returns with one byte; the rest of the burst that woke it
+                # is there too: taken now, not after a frame sleep that is then a wake more.
+                more = ser.in_waiting if data else 0
+                if more:
+                    data += ser.read(more)
             except (serial.SerialException, OSError, TypeError) as e:
                 # TypeError: pyserial can raise it when the port is closed under a read.
                 if self._stop.is_set():
