@@ -23,6 +23,13 @@ send() (unless `preserve_timestamps`); with `receive_own_messages` the sender ge
 copy with `is_rx` False (before the others: an answer to a frame is never received before the
 frame itself). No arbitration, no bitrate, no error frames, unbounded queues.
 
+An own copy does not wake a recv() that is already waiting (the master's receive thread woke
+for its own SYNC, then again for the drives' answers: a wake of 30-90 us of CPU per cycle for
+a frame that only the can.log tap reads; docs/PERFORMANCE.md, "Round 4: fewer wakes in real
+time"): it is received before the next frame of another node, which wakes the reader, or at
+that wait's time-out, whichever comes first; a recv() that starts later gets it at once.
+Received order is as above. Frames of other nodes are never held back.
+
 Dispatch in the sender's thread (`hold()`, then `dispatch_in_sender(listeners)`): instead of
 waiting in the queue for recv() (a Notifier thread), each frame for this bus is handed to
 `listeners` (a Notifier's) by the thread that sent it, before its send() returns; one frame at
@@ -144,6 +151,10 @@ class InProcessBus(can.BusABC):
         self._held = False
         self._listeners: Sequence[Callable[[can.Message], object]] | None = None
         self._dispatch_lock = threading.RLock()
+        # Own copies not yet queued (see the module docstring): appended by the sender, moved
+        # to the queue ahead of the next frame from another bus, or by recv().
+        self._own: list[SharedFrame] = []
+        self._own_lock = threading.Lock()
         with _lock:
             _channels[channel] = (*_channels.get(channel, ()), self)
 
@@ -165,10 +176,15 @@ class InProcessBus(can.BusABC):
             if self._interrupted:
                 raise _Interrupted
             return None, False
+        if self._own:
+            self._queue_own()
         try:
             frame = self._queue.get(timeout=timeout)
         except queue.Empty:
-            return None, False
+            if not self._own:
+                return None, False
+            self._queue_own()  # sent while this recv() waited: now, ahead of later frames
+            frame = self._queue.get_nowait()
         if frame is _WAKE:
             if self._interrupted:
                 raise _Interrupted
@@ -193,7 +209,12 @@ class InProcessBus(can.BusABC):
             raise can.CanOperationError("Cannot operate on a closed bus")
         stamp = msg.timestamp if self.preserve_timestamps else time.time()
         if self.receive_own_messages:
-            self._deliver(shared_frame(msg, stamp, self.channel_id, False))
+            own = shared_frame(msg, stamp, self.channel_id, False)
+            if self._listeners is not None:  # dispatched in this thread: nobody to wake
+                self._deliver(own)
+            else:
+                with self._own_lock:
+                    self._own.append(own)
         frame = None
         for bus in _channels.get(self.channel_id, ()):
             if bus is not self:
@@ -202,9 +223,25 @@ class InProcessBus(can.BusABC):
                 bus._deliver(frame)
 
     def _deliver(self, frame: SharedFrame) -> None:
-        self._queue.put(frame)
+        if self.receive_own_messages:
+            # Own copies sent before this frame come first; under the lock, so that a frame
+            # cannot overtake own copies another thread is moving to the queue right now.
+            with self._own_lock:
+                self._queue_own_locked()
+                self._queue.put(frame)
+        else:
+            self._queue.put(frame)
         if self._listeners is not None:
             self._drain()
+
+    def _queue_own(self) -> None:
+        with self._own_lock:
+            self._queue_own_locked()
+
+    def _queue_own_locked(self) -> None:
+        own, self._own = self._own, []
+        for frame in own:
+            self._queue.put(frame)
 
     def _drain(self) -> None:
         # Whoever holds the lock dispatches every queued frame, in order; a sender that
@@ -241,6 +278,7 @@ class InProcessBus(can.BusABC):
             self._listeners = listeners
             self._held = listeners is not None
         if listeners is not None:
+            self._queue_own()
             self._drain()
 
     def shutdown(self) -> None:

@@ -403,3 +403,43 @@ def test_lockstep_bring_up_leaves_the_drives_as_a_full_pdo_rebuild_would() -> No
         bus.shutdown()
         sim_bus.shutdown()
     assert len(pdo_writes) > 100 and rebuilds["n"] < len(pdo_writes) / 2
+
+
+def test_an_own_copy_wakes_no_waiting_recv_and_still_comes_before_the_answer() -> None:
+    """A recv() already waiting is not woken by the bus's own copy (a wake for a frame only
+    the log reads); it gets that copy first when another node's frame wakes it, or at its
+    time-out; a recv() that starts after the send gets it at once."""
+    ch = _channel()
+    master = can.Bus(interface="inprocess", channel=ch, receive_own_messages=True)
+    drive = can.Bus(interface="inprocess", channel=ch)
+    try:
+        got: list = []
+        waiting = threading.Thread(target=lambda: got.append((master.recv(5.0), time.monotonic())))
+        waiting.start()
+        time.sleep(0.05)  # the reader waits in recv()
+        master.send(_frame(0x080))  # SYNC
+        time.sleep(0.2)
+        assert got == []  # not woken by its own copy
+        assert drive.recv(1.0).arbitration_id == 0x080
+        drive.send(_frame(0x181, b"\x01"))  # the answer wakes it: own SYNC first
+        waiting.join(5.0)
+        ((own, _),) = got
+        assert own.arbitration_id == 0x080 and not own.is_rx
+        answer = master.recv(0)
+        assert answer.arbitration_id == 0x181 and answer.is_rx
+        # A time-out with only an own copy sent meanwhile returns it.
+        got.clear()
+        waiting = threading.Thread(target=lambda: got.append((master.recv(0.3), time.monotonic())))
+        t0 = time.monotonic()
+        waiting.start()
+        time.sleep(0.05)
+        master.send(_frame(0x080))
+        waiting.join(5.0)
+        ((own, t_rx),) = got
+        assert own.arbitration_id == 0x080 and not own.is_rx and t_rx - t0 >= 0.3
+        # Not waiting: at once.
+        master.send(_frame(0x080))
+        assert master.recv(0).arbitration_id == 0x080
+    finally:
+        master.shutdown()
+        drive.shutdown()
