@@ -85,6 +85,32 @@ def _switches() -> dict[int, tuple[str, int]]:
     return out
 
 
+class _Switches:
+    """_switches() every half second and at stop(), each thread's last count kept: a thread
+    that ends before the loops do (the VO worker's, stopped inside the run) still counts."""
+
+    def __init__(self) -> None:
+        self.last: dict[int, tuple[str, int]] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="thread-cpu-sampler (switches)")
+
+    def start(self) -> _Switches:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while True:
+            self.last.update(_switches())
+            if self._stop.wait(0.5):
+                return
+
+    def stop(self) -> dict[int, tuple[str, int]]:
+        self._stop.set()
+        self._thread.join()
+        self.last.update(_switches())
+        return self.last
+
+
 def measure(out: Path, duration: float, vo_opencv: bool = True) -> dict:
     """One real-time drive; `vo_opencv` False: VO's estimate_motion rejects every frame pair
     at once (no OpenCV work), for the render's share of OpenCV's pool."""
@@ -101,8 +127,10 @@ def measure(out: Path, duration: float, vo_opencv: bool = True) -> dict:
     try:
         wall, s = run_loops(
             argv,
-            on_start=lambda: box.update(sw0=_switches(), sampler=ThreadCPU(0.05).start()),
-            on_end=lambda: box.update(cpu=box["sampler"].stop(), sw1=_switches()),
+            on_start=lambda: box.update(
+                sw0=_switches(), sampler=ThreadCPU(0.05).start(), switches=_Switches().start()
+            ),
+            on_end=lambda: box.update(cpu=box["sampler"].stop(), sw1=box["switches"].stop()),
         )
     finally:
         vo_worker.estimate_motion = estimate
@@ -115,8 +143,7 @@ def measure(out: Path, duration: float, vo_opencv: bool = True) -> dict:
             continue
         comp = _component(group(thread))
         bridge[comp] = bridge.get(comp, 0.0) + sec
-    # Wakes of the threads alive at the loops' end (the bridge's all are; one started with
-    # the loops counts from its start), per component.
+    # Wakes per component; a thread started with the loops counts from its start.
     wakes: dict[str, int] = {}
     for tid, (name, n1) in box["sw1"].items():
         if any(name.startswith(k) for k in NOT_BRIDGE):
