@@ -10,9 +10,12 @@ A frame at the line's baud rate trickles in over its byte times (26 bytes at 192
 pending, the reader sleeps for the byte times of the rest of it before reading again, so
 it wakes about once per frame instead of once per burst (docs/PERFORMANCE.md, "Bridge CPU
 and telemetry"); the rest cannot have arrived earlier, so this costs no latency beyond the
-sleep's own wake-up. A lockstep far end writes at no baud rate at all and the bridge waits
-for its bytes (wait_bytes): that wait cuts the sleep short, and no sleep starts while it
-lasts.
+sleep's own wake-up. On a port whose waiting read(n) wakes once, when n bytes are there
+(`wakes_reader_at_size`: the `inprocess://` line), the reader instead asks for the bytes that
+complete the frame begun (a whole frame at a boundary): one wake a frame, and still no
+latency, since no frame can complete with fewer bytes. A lockstep far end writes at no baud
+rate at all and the bridge waits for its bytes (wait_bytes): that wait cuts the sleep or the
+read short, and neither starts while it lasts.
 
 Lockstep on an in-process line (`in_writer=True` and a port with `deliver_in_writer`, the
 `inprocess://` lines of drivers/serial_urls): there is no reader thread; the simulator's
@@ -111,6 +114,11 @@ class SerialSensor(Generic[T]):
         self._thread: threading.Thread | None = None
         self._in_writer = in_writer and hasattr(self._ser, "deliver_in_writer")
         self._delivering = False
+        # A port whose waiting read(n) wakes once, when n bytes are there (inprocess://), is
+        # read a frame at a time; any other (a tty's read wakes per chunk that arrives) gets
+        # the frame sleep below (module docstring).
+        self._whole_reads = bool(getattr(self._ser, "wakes_reader_at_size", False))
+        self._frame_rest = decoder.frame_len  # bytes that complete the frame begun
 
     def _open(self, port: str) -> serial.SerialBase:
         try:
@@ -170,12 +178,18 @@ class SerialSensor(Generic[T]):
             try:
                 if ser is None or not ser.is_open:
                     raise serial.SerialException("port is closed")
-                data = ser.read(ser.in_waiting or 1)
-                # A read that waited returns with one byte; the rest of the burst that woke it
-                # is there too: taken now, not after a frame sleep that is then a wake more.
-                more = ser.in_waiting if data else 0
-                if more:
-                    data += ser.read(more)
+                whole = self._whole_reads and self._bytes_target == float("inf")
+                if whole:
+                    # The bytes that complete the frame begun (a whole one at a boundary): no
+                    # frame can complete with fewer, and the port wakes us once they are there.
+                    data = ser.read(max(self._frame_rest, ser.in_waiting))
+                else:
+                    data = ser.read(ser.in_waiting or 1)
+                    # A read that waited returns one byte; the rest of the burst that woke it
+                    # is there too: taken now, not after a frame sleep that is a wake more.
+                    more = ser.in_waiting if data else 0
+                    if more:
+                        data += ser.read(more)
             except (serial.SerialException, OSError, TypeError) as e:
                 # TypeError: pyserial can raise it when the port is closed under a read.
                 if self._stop.is_set():
@@ -185,7 +199,8 @@ class SerialSensor(Generic[T]):
             if not data:
                 continue
             pending = self._received(data)
-            if pending and self._bytes_target == float("inf"):
+            self._frame_rest = self._decoder.frame_len - pending
+            if pending and not whole and self._bytes_target == float("inf"):
                 # The rest of this frame is at least its byte times away: sleep through them,
                 # unless someone waits for bytes that are already written (lockstep).
                 self._nudge.wait((self._decoder.frame_len - pending) * self._byte_time_s)
@@ -262,6 +277,8 @@ class SerialSensor(Generic[T]):
                 return False
             self._bytes_target = n_bytes  # the reader wakes us when it gets there
             self._nudge.set()  # and does not sleep through a frame it has begun
+            if self._whole_reads and self._ser is not None:
+                self._ser.cancel_read()  # nor wait in a read for the rest of one
             return KEEP_WAITING
 
         return bool(await self._waiters.wait(check, limit_s))

@@ -66,6 +66,40 @@ def test_a_read_returns_as_soon_as_its_bytes_are_there_and_timeout_zero_never_bl
         device.close()
 
 
+class _CountedCondition(threading.Condition):
+    """A Condition that counts the waits it serves (each one a thread wake)."""
+
+    waits = 0
+
+    def wait(self, timeout: float | None = None) -> bool:
+        self.waits += 1
+        return super().wait(timeout)
+
+
+def test_a_waiting_read_is_woken_once_when_its_bytes_are_all_there() -> None:
+    """A read(n) that waits is not woken for each chunk written before its n bytes are
+    there (a paced line writes a frame in 5-13 chunks), and returns as soon as they are."""
+    device, host = _pair(timeout=5.0)
+    cond = host._line.cond = _CountedCondition(threading.Lock())
+    try:
+        got: list = []
+        reader = threading.Thread(target=lambda: got.append((host.read(10), time.monotonic())))
+        reader.start()
+        time.sleep(0.05)
+        for b in b"012345678":
+            device.write(bytes([b]))
+            time.sleep(0.005)
+        t_last = time.monotonic()
+        device.write(b"9")
+        reader.join(5.0)
+        ((data, t_rx),) = got
+        assert data == b"0123456789" and t_rx - t_last < 2.0  # not the 5 s timeout
+        assert cond.waits == 1
+    finally:
+        host.close()
+        device.close()
+
+
 @pytest.mark.parametrize("how", ["close", "cancel_read"])
 def test_close_or_cancel_read_wakes_a_blocked_reader(how) -> None:
     device, host = _pair(timeout=None)  # blocks until its bytes come

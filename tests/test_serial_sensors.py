@@ -309,6 +309,8 @@ def test_a_paced_frame_is_read_in_about_one_wake_not_one_per_burst(cfg, mode) ->
     assert (st["frames"], st["crc_errors"], st["framing_errors"], st["resyncs"]) == (n, 0, 0, 0)
     # (Measured: 3 reads a frame, one of them the idle timeout between frames; 15-23 before.)
     assert reads <= 6 * n, f"{reads} reads for {n} frames"
+    if mode == "inprocess":  # its waiting read(n) wakes once n bytes are there: one a frame
+        assert reads <= 1.5 * n, f"{reads} reads for {n} frames"  # (measured: 21 for 20)
 
 
 def test_a_lockstep_wait_for_bytes_cuts_the_frame_sleep_short(cfg) -> None:

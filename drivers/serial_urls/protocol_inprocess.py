@@ -22,7 +22,9 @@ dispatch in the sender, drivers/can_inprocess.py); read() then gets nothing.
 
 pyserial's semantics otherwise: read(n) returns once n bytes are there, or at the timeout
 with what is there (timeout None: blocks until n; 0: at once); cancel_read() and close()
-end a blocked read at once. No flow control, as on a 3-wire UART: bytes beyond the reading
+end a blocked read at once. A read that waits is woken once, when its n bytes are there, not
+for every chunk written before (`wakes_reader_at_size`: a paced 26-byte line comes in 5-13
+chunks; drivers/serial_sensors reads a frame's bytes in one wake on such a port). No flow control, as on a 3-wire UART: bytes beyond the reading
 end's `buffer_size` are lost (an overrun) and write() returns how many were taken. Line
 settings (baud, parity, modem lines) are accepted and ignored.
 """
@@ -54,6 +56,8 @@ class _Line:
         # changed and called under `dispatch` (chunks in write order, never after detach).
         self.receivers: dict[str, Callable[[bytes], None] | None] = {"host": None, "device": None}
         self.dispatch = threading.Lock()
+        # bytes a read blocked on each end waits for (0: none waits); a write wakes it at that
+        self.wanted = {"host": 0, "device": 0}
 
 
 _lines: dict[str, _Line] = {}
@@ -79,6 +83,8 @@ def _parse(url: str) -> tuple[str, str]:
 
 class Serial(SerialBase):
     """One end of an in-process line (see the module docstring)."""
+
+    wakes_reader_at_size = True  # a waiting read(n) is woken when n bytes are there, once
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         self.buffer_size = BUFFER_SIZE
@@ -154,6 +160,7 @@ class Serial(SerialBase):
             if len(rx) < size and self._timeout != 0:
                 self._cancelled = False
                 deadline = None if self._timeout is None else time.monotonic() + self._timeout
+                line.wanted[self._end] = size
                 while len(rx) < size and self.is_open and not self._cancelled:
                     if deadline is None:
                         line.cond.wait()
@@ -162,6 +169,7 @@ class Serial(SerialBase):
                     if left <= 0:
                         break
                     line.cond.wait(left)
+                line.wanted[self._end] = 0
             data = bytes(rx[:size])
             del rx[:size]
         return data
@@ -181,7 +189,8 @@ class Serial(SerialBase):
                 n = max(0, min(len(data), self.buffer_size - len(tx)))
                 if n:
                     tx += data[:n] if n < len(data) else data
-                    line.cond.notify_all()
+                    if len(tx) >= line.wanted[other]:  # a reader's bytes are all there
+                        line.cond.notify_all()
             return n
 
     def deliver_in_writer(self, receiver: Callable[[bytes], None] | None) -> None:
