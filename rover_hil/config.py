@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -297,7 +298,8 @@ def _cross_check(built: dict[str, Any], shown: dict[str, str]) -> None:
         raise ConfigError(f"{shown['sim']}: field: missing key (profile is field)")
     loops: Loops = built["control"].loops
     ratio = loops.sensor_hz / loops.control_hz
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+    # not finite: a control_hz so small (1e-311, found by Hypothesis) that the ratio overflows
+    if not math.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ConfigError(
             f"{shown['control']}: loops.control_hz: sensor_hz must be a whole multiple of it "
             f"(got {loops.control_hz:g})"

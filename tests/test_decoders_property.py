@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from drivers.camera_frames import FrameDecoder
@@ -137,6 +137,8 @@ _VALUES = st.one_of(
     ),
     _VALUES,
 )
+# found by Hypothesis: sensor_hz / control_hz overflowed to inf and round() traced back
+@example(target=("control.yaml", ("loops", "control_hz")), value=2.225073858507e-311)
 def test_config_accepts_or_names_the_key(tmp_path_factory, target, value) -> None:
     fname, keys = target
     d = tmp_path_factory.mktemp("cfg") / "config"
