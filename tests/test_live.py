@@ -420,8 +420,10 @@ def test_bench_live_streams_targets_feedback_and_results(tmp_path: Path) -> None
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 0
-    report = json.loads(stdout)
+    report = json.loads(stdout) if stdout.strip() else {}
+    failed = [t for t in report.get("tests", []) if t["name"] in report.get("failed", [])]
+    # the figures that failed, and SYNC's (at load 11, three suites at once, it failed once)
+    assert proc.returncode == 0, (report.get("failed"), failed, report.get("sync"))
     assert report["live"]["clients"] == 1 and report["live"]["dropped"] == 0
     fb = viewer.of("/wheels/feedback")
     steps = np.diff([t for t, _ in fb]) / 1e6  # one per SYNC: 20 ms on the wall clock
