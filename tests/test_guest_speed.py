@@ -72,3 +72,29 @@ def test_the_drives_limits_follow_the_slower_of_the_jobs_start_and_now(tmp_path:
         "drive-s", f"{guest_speed.measure_host() / 200:.9f}", "5", "--limits-to", str(tmp_path)
     )
     assert r.returncode == 0 and dropout_limit() > 20 * base
+
+
+def test_a_floor_keeps_a_scaled_limit_from_going_below_it(tmp_path: Path) -> None:
+    """job --floor KEY=VALUE: the limit is max(configured x F, VALUE); an unknown key or a
+    value that is not a number is refused in one line."""
+    cfg = config.load(bus="vcan")
+    host_s = guest_speed.measure_host() / 2  # F about 2
+    r = _tool(
+        "job", f"{host_s:.9f}", str(tmp_path),
+        "--floor", "drives.boot_timeout_s=1000", "--floor", "drives.sdo_timeout_s=0.001",
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    f = float((tmp_path / "factor.txt").read_text())
+    got = dict(line.split("=", 1) for line in (tmp_path / "limits.txt").read_text().split())
+    assert float(got["drives.boot_timeout_s"]) == pytest.approx(1000, rel=1e-5)
+    assert float(got["drives.sdo_timeout_s"]) == pytest.approx(
+        cfg.drives.sdo_timeout_s * max(1.0, f), rel=1e-5
+    )
+    refusals = {
+        "no.such_key=1": "--floor no.such_key: not a wall-clock limit this tool scales",
+        "drives.sdo_timeout_s=x": "--floor drives.sdo_timeout_s=x: not KEY=NUMBER",
+    }
+    for bad, says in refusals.items():
+        r = _tool("job", "1", str(tmp_path), "--floor", bad)
+        assert r.returncode == 2 and r.stdout == ""
+        assert r.stderr.strip().splitlines()[-1].endswith(f"error: {says}"), r.stderr

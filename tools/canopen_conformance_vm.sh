@@ -43,15 +43,20 @@ stamp conformance_done
 # it), every wall-clock limit is also scaled by F measured right here, before the drive, as in
 # tools/vcan_session.sh: at load 10-11 the fixed allowances alone ended the drive with a stall
 # (its 2 s) while the guest missed 98.6 % of its deadlines.
+# The fixed allowances stay floors of the scaled ones (guest_speed.py job --floor).
+FLOORS="drives.sdo_timeout_s=5 drives.state_timeout_s=5 drives.boot_timeout_s=60 drives.heartbeat_timeout_ms=1000"
 LIMITS=""
-if [ -n "${HOST_S:-}" ] && "$BIN/python" tools/guest_speed.py job "$HOST_S" "$OUT" > /dev/null; then
+for kv in $FLOORS; do LIMITS="$LIMITS --set $kv"; done
+FLOOR_ARGS=""
+for kv in $FLOORS; do FLOOR_ARGS="$FLOOR_ARGS --floor $kv"; done
+# shellcheck disable=SC2086  # FLOOR_ARGS: --floor pairs, split on purpose
+if [ -n "${HOST_S:-}" ] && "$BIN/python" tools/guest_speed.py job "$HOST_S" "$OUT" $FLOOR_ARGS > /dev/null; then
+    LIMITS=""
     while read -r kv; do LIMITS="$LIMITS --set $kv"; done < "$OUT/limits.txt"
 fi
 stamp speed
-# shellcheck disable=SC2086  # LIMITS: --set pairs, split on purpose; the fixed ones are floors
-"$BIN/rover-hil" --set drives.sdo_timeout_s=5 --set drives.state_timeout_s=5 \
-    --set drives.boot_timeout_s=60 --set drives.heartbeat_timeout_ms=1000 $LIMITS \
-    --set control.safety.max_consecutive_overruns=100000 \
+# shellcheck disable=SC2086  # LIMITS: --set pairs, split on purpose
+"$BIN/rover-hil" $LIMITS --set control.safety.max_consecutive_overruns=100000 \
     drive --bus vcan --realtime --duration "$((3 * SCALE))" --no-camera --json --out "$OUT/run" \
     > "$OUT/drive.json" 2> "$OUT/drive.err"
 echo $? > "$OUT/drive.rc"

@@ -14,7 +14,8 @@ protocol, not timing (docs/vcan.md).
     tools/guest_speed.py measure-host           # the same in thread CPU time (the host's)
     tools/guest_speed.py factor HOST_S          # F: measure here, divide by HOST_S
     tools/guest_speed.py limits F [--config DIR] [--bus PROFILE]   # one --set KEY=VALUE a line
-    tools/guest_speed.py job HOST_S OUT_DIR     # all of it at once, for the VM job (below)
+    tools/guest_speed.py job HOST_S OUT_DIR [--floor KEY=VALUE ...]
+                                                # all of it at once, for the VM job (below)
     tools/guest_speed.py drive-s HOST_S MIN_S [--limits-to OUT_DIR]
                                                 # the drive's length at F measured now [s]
 
@@ -109,10 +110,20 @@ def measure_host(reps: int = 3) -> float:
     return min(workload(time.thread_time) for _ in range(reps))
 
 
-def limits(factor: float, config_dir: str | None = None, bus: str = "vcan") -> list[str]:
+def limits(
+    factor: float,
+    config_dir: str | None = None,
+    bus: str = "vcan",
+    floors: dict[str, float] | None = None,
+) -> list[str]:
     """`KEY=VALUE` for every WALL_CLOCK_LIMITS entry: its configured value times `factor`
-    (never below the configured value)."""
+    (never below the configured value, nor below `floors[KEY]` where given)."""
     from rover_hil import config
+
+    floors = floors or {}
+    unknown = sorted(set(floors) - set(WALL_CLOCK_LIMITS))
+    if unknown:
+        raise ValueError(f"--floor {unknown[0]}: not a wall-clock limit this tool scales")
 
     cfg = config.load(config_dir, bus=bus)
     f = max(1.0, factor)
@@ -122,6 +133,8 @@ def limits(factor: float, config_dir: str | None = None, bus: str = "vcan") -> l
         for part in key.split("."):
             node = getattr(node, part)
         value = float(node)  # type: ignore[arg-type]
+        floor = floors.get(key, 0.0) / f  # so that value * f below is at least the floor
+        value = max(value, floor)
         if kind == "ms":
             scaled = str(min(HEARTBEAT_MS_MAX, math.ceil(value * f)))
         elif kind == "n":
@@ -132,11 +145,17 @@ def limits(factor: float, config_dir: str | None = None, bus: str = "vcan") -> l
     return out
 
 
-def job_files(host_s: float, out: Path, config_dir: str | None = None, bus: str = "vcan") -> float:
+def job_files(
+    host_s: float,
+    out: Path,
+    config_dir: str | None = None,
+    bus: str = "vcan",
+    floors: dict[str, float] | None = None,
+) -> float:
     """F measured here, and the job's files in `out` (see the module doc); F."""
     # Rounded as factor.txt holds it, so that the limits are that F's (the test checks them).
     factor = round(measure() / host_s, 3)
-    (out / "limits.txt").write_text("\n".join(limits(factor, config_dir, bus)) + "\n")
+    (out / "limits.txt").write_text("\n".join(limits(factor, config_dir, bus, floors)) + "\n")
     job = [f"{k}={v * max(1.0, factor):.0f}" for k, v in JOB_LIMITS_S.items()]
     (out / "job-limits.txt").write_text("\n".join(job) + "\n")
     tmp = out / "factor.txt.new"
@@ -172,6 +191,9 @@ def main(argv: list[str] | None = None) -> int:
     jb.add_argument("out", type=Path)
     jb.add_argument("--config", default=None)
     jb.add_argument("--bus", default="vcan")
+    jb.add_argument(
+        "--floor", action="append", default=[], metavar="KEY=VALUE", help="never below VALUE"
+    )
     args = ap.parse_args(argv)
     if args.cmd in ("factor", "job", "drive-s") and not args.host_s > 0:
         ap.error("HOST_S must be > 0")
@@ -188,7 +210,17 @@ def main(argv: list[str] | None = None) -> int:
             drive_limits(now, args.limits_to)
         print(max(args.min_s, math.ceil(DRIVE_NATIVE_S * now)))
     elif args.cmd == "job":
-        print(f"{job_files(args.host_s, args.out, args.config, args.bus):.3f}")
+        floors: dict[str, float] = {}
+        for kv in args.floor:
+            key, _, value = kv.partition("=")
+            try:
+                floors[key] = float(value)
+            except ValueError:
+                ap.error(f"--floor {kv}: not KEY=NUMBER")
+        try:
+            print(f"{job_files(args.host_s, args.out, args.config, args.bus, floors):.3f}")
+        except ValueError as e:
+            ap.error(str(e))
     else:
         print("\n".join(limits(args.factor, args.config, args.bus)))
     return 0

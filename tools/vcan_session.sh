@@ -35,13 +35,13 @@ VIDEO_FPS=${VIDEO_FPS:-30}
 LINK=/tmp/rover-hil-sim  # config/bus/vcan.yaml sim_link_dir
 
 stamp() { echo "$1 $(cut -d' ' -f1 /proc/uptime)" >> "$OUT/times.txt"; }
+sets_of() { s=""; while read -r kv; do s="$s --set $kv"; done < "$1"; echo "$s"; }  # KEY=VALUE lines
 
 phase_speed() {  # F and the limits derived from it: LIMITS holds "--set K=V ..." for both sides
     # One Python start (about a second each at F 20): factor.txt, limits.txt, job-limits.txt.
     "$BIN/python" tools/guest_speed.py job "${HOST_S:?HOST_S: the host's workload time}" "$OUT" \
         > /dev/null || return 1
-    LIMITS=""
-    while read -r kv; do LIMITS="$LIMITS --set $kv"; done < "$OUT/limits.txt"
+    LIMITS=$(sets_of "$OUT/limits.txt")
     READY_S=$(sed -n 's/^ready_s=//p' "$OUT/job-limits.txt")
     CAMERA_S=$(sed -n 's/^camera_s=//p' "$OUT/job-limits.txt")
     [ -n "$READY_S" ] && [ -n "$CAMERA_S" ] || return 1
@@ -123,8 +123,7 @@ phase_drive() {  # the hardware builder as on the rover: a plain socketcan profi
     echo "$DRIVE_NOW" > "$OUT/drive_s.txt"
     DRIVE_LIMITS=$LIMITS
     if [ -s "$OUT/drive-limits.txt" ]; then
-        DRIVE_LIMITS=""
-        while read -r kv; do DRIVE_LIMITS="$DRIVE_LIMITS --set $kv"; done < "$OUT/drive-limits.txt"
+        DRIVE_LIMITS=$(sets_of "$OUT/drive-limits.txt")
     fi
     # shellcheck disable=SC2086  # DRIVE_LIMITS and $camera, split on purpose
     "$BIN/rover-hil" $DRIVE_LIMITS "$@" drive --bus "$OUT/vcan0.yaml" --realtime --duration "$DRIVE_NOW" \
