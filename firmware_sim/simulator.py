@@ -47,6 +47,8 @@ from rover_hil.physics.kinematics import roll_pitch_on_slope
 log = logging.getLogger(__name__)
 
 EDS_PATH = Path(__file__).resolve().parent.parent / "config" / "drives.eds"
+# CiA 301 error code "internal software": what the drives report when the model fails.
+EMCY_SIMULATOR_FAILED = 0x6100
 
 
 def build_wheel_tables(cfg: Config, *, seed: int = 0, slope_rad: float = 0.0) -> None:
@@ -156,6 +158,7 @@ class SimRig:
         self.faults = [_FaultState(f) for f in faults]
         self.t_s = 0.0
         self.sync_count = 0
+        self.failure: str | None = None  # why the simulated rover died, once it has
         self._lock = threading.Lock()
         self._truth: dict = {}
         self._update_truth()
@@ -181,7 +184,30 @@ class SimRig:
 
     # ------------------------------------------------------------------ lockstep
     def _on_sync(self) -> None:
-        """One SYNC period of simulated time (runs in the CAN receive thread)."""
+        """One SYNC period of simulated time (runs in the CAN receive thread). If the
+        simulated rover itself fails (an exception in the plant, the field or a sensor
+        model), it is dead from then on: logged once with its traceback, and every drive
+        faults with EMCY 0x6100 (CiA 301: internal software), as a real drive's firmware
+        would, so that the bridge stops the run on a drive fault instead of driving on
+        with a simulation whose time and sensors stopped."""
+        if self.failure is not None:
+            return
+        try:
+            self._advance()
+        except Exception as e:  # noqa: BLE001 - any failure of the model ends the model
+            self.failure = f"{type(e).__name__}: {e}"
+            log.error(  # the console line gets the exception's text, the run log its traceback
+                "the simulated rover failed at %.3f s (SYNC %d); its drives fault (EMCY 0x%04X)",
+                self.t_s,
+                self.sync_count + 1,
+                EMCY_SIMULATOR_FAILED,
+                exc_info=True,
+            )
+            for node_id in self.drives.by_id:
+                self.drives.emcy(node_id, EMCY_SIMULATOR_FAILED)
+
+    def _advance(self) -> None:
+        """Motors, plant, sensors and truth by one SYNC period."""
         dt = self.period_s
         t_end = self.t_s + dt
         self._apply_faults(t_end)
