@@ -73,7 +73,7 @@ def main() -> int:
         ),
         (
             "Accelerated simulation and memory",
-            ["tools/bench_sim.py"] + (["--quick"] if q else ["--full"]),
+            ["tools/bench_sim.py"] + (["--quick"] if q else ["--full", "--repeat", "3"]),
         ),
         (
             "CAN cycle alone (a floor of the accelerated simulation)",

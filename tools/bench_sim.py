@@ -14,11 +14,19 @@ Without the camera the estimator has no VO and the supervisor's VO dropout limit
 the run after 2 s (`vo_lost`), so the camera-less run lifts that limit
 (`--set control.safety.vo_max_dropout_s=...`) and runs for a fixed rover time.
 
+This host runs at one of two speeds that alternate every few seconds (docs/PERFORMANCE.md,
+round 5: a camera-less drive costs 68-72 or 105-130 ms of wall per rover second), so one run
+says little. `--repeat N` makes every case N times, interleaved, and judges the goal on the
+median run; each case also prints its pace per rover second over all its runs (wall ms per
+rover second from each run's telemetry: the `/clock` mapping of simulated to wall time in
+the MCAP's end metadata), so that a reader sees which speed the runs met.
+
 A/B (`--ab KEY=VALUE`, repeatable): every run is made twice, interleaved, first with those
 config overrides (A: e.g. the former implementation) and then without (B: today's), and each
 B's real-time factor is printed as a ratio to its A of the same invocation.
 
-Usage: .venv/bin/python tools/bench_sim.py [--duration S] [--full] [--quick] [--ab KEY=VALUE]
+Usage: .venv/bin/python tools/bench_sim.py [--duration S] [--full] [--quick] [--repeat N]
+       [--ab KEY=VALUE]
 """
 
 from __future__ import annotations
@@ -57,7 +65,9 @@ def drive(out: Path, extra: list[str], sets: list[str] = ()) -> dict:  # type: i
     cmd = [str(BIN / "rover-hil"), *sets, "drive", "--path", "straight", "--out", str(out), *extra]
     wall, rss, rc = run_child(cmd)
     s = json.loads((out / "summary.json").read_text())
+    pace = wall_ms_per_rover_second(out / "telemetry.mcap")
     return {
+        "pace_ms": pace,
         "wall_s": wall,
         "rss_mib": rss,
         "rc": rc,
@@ -68,6 +78,26 @@ def drive(out: Path, extra: list[str], sets: list[str] = ()) -> dict:  # type: i
     }
 
 
+def wall_ms_per_rover_second(mcap_path: Path) -> list[float]:
+    """Wall ms each whole rover second of a lockstep run took (the recorder's sim-to-wall
+    mapping, one point per rover second, in the MCAP's end metadata)."""
+    from mcap.reader import make_reader
+
+    with mcap_path.open("rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    points = json.loads(meta["rover_hil.clock_end"]["sim_to_wall"])
+    return [
+        (w1 - w0) / 1e6 / (t1 - t0)
+        for (t0, w0), (t1, w1) in zip(points, points[1:], strict=False)
+        if t1 - t0 >= 1.0 - 1e-9
+    ]
+
+
+def _quantile(xs: list[float], q: float) -> float:
+    ys = sorted(xs)
+    return ys[min(len(ys) - 1, max(0, round(q * (len(ys) - 1))))]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=50.0, help="rover seconds per run")
@@ -76,6 +106,9 @@ def main() -> int:
     )
     ap.add_argument("--quick", action="store_true", help="10 s runs, no full drive")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
+    ap.add_argument(
+        "--repeat", type=int, default=1, metavar="N", help="runs per case, interleaved (median)"
+    )
     ap.add_argument(
         "--ab",
         action="append",
@@ -94,22 +127,47 @@ def main() -> int:
     if args.full and not args.quick:
         cases["with VO, to path end"] = ([], [])
     ab = [x for kv in args.ab for x in ("--set", kv)]
-    runs, a_runs = {}, {}
-    for i, (name, (extra, sets)) in enumerate(cases.items()):
-        if ab:
-            a_runs[name] = drive(tmp / f"a{i}", extra, [*ab, *sets])
-        runs[name] = drive(tmp / f"b{i}", extra, sets)
+    if args.repeat < 1:
+        ap.error(f"--repeat must be >= 1 (got {args.repeat})")
+    every: dict[str, list[dict]] = {name: [] for name in cases}
+    a_runs = {}
+    for rep in range(args.repeat):
+        for i, (name, (extra, sets)) in enumerate(cases.items()):
+            if ab and rep == 0:
+                a_runs[name] = drive(tmp / f"a{i}", extra, [*ab, *sets])
+            every[name].append(drive(tmp / f"b{i}-{rep}", extra, sets))
     print(f"accelerated simulation (lockstep), rover-hil drive --path straight; runs in {tmp}")
-    fig = {}
-    for name, r in runs.items():
-        rtf = r["rover_s"] / r["wall_s"]
+    fig, runs = {}, {}
+    for name, rs in every.items():
+        for r in rs:
+            r["rtf"] = r["rover_s"] / r["wall_s"]
+        r = sorted(rs, key=lambda x: x["rtf"])[(len(rs) - 1) // 2]  # the median (lower)
+        runs[name] = r
+        rtf = r["rtf"]
         goal = GOAL_RTF.get(name, GOAL_RTF["with VO"])
-        fig[name] = {**r, "rtf": rtf}
+        fig[name] = {**r, "runs": rs}
+        of = (
+            f", median of {len(rs)}: " + " ".join(f"{x['rtf']:.2f}" for x in rs)
+            if len(rs) > 1
+            else ""
+        )
         print(
             f"sim RTF {name:22s}: baseline real time 1.0x, ours {rtf:6.2f}x "
             f"({r['rover_s']:.1f} s rover in {r['wall_s']:.2f} s wall), ratio to goal "
             f"{goal:g}x: {rtf / goal:5.2f}  [{'ok' if rtf >= goal else 'MISSED'}]  "
-            f"exit {r['exit']}, sensor cycle p50 {r['exec_p50_ms']:.2f} ms"
+            f"exit {r['exit']}, sensor cycle p50 {r['exec_p50_ms']:.2f} ms{of}"
+        )
+    for name, rs in every.items():
+        pace = [p for r in rs for p in r["pace_ms"]]
+        if not pace:
+            continue
+        goal_ms = 1000.0 / GOAL_RTF.get(name, GOAL_RTF["with VO"])
+        at_goal = sum(p <= goal_ms for p in pace) / len(pace)
+        print(
+            f"pace {name:25s}: wall ms per rover second over {len(pace)} s of {len(rs)} run(s): "
+            f"p10 {_quantile(pace, 0.1):6.1f}, p50 {_quantile(pace, 0.5):6.1f}, "
+            f"p90 {_quantile(pace, 0.9):6.1f}; goal {goal_ms:.0f} ms (start-up excluded), "
+            f"met in {100 * at_goal:.0f} % of the seconds"
         )
     for name, a in a_runs.items():
         rtf_a = a["rover_s"] / a["wall_s"]
