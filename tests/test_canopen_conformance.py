@@ -20,6 +20,7 @@ from pathlib import Path
 
 import can
 import pytest
+from host_timing import kept_real_time  # pytest puts tests/ on sys.path (no __init__.py)
 
 from rover_hil import config
 
@@ -109,11 +110,11 @@ def master_report(can_log: Path, check_sync_period: bool = True):  # noqa: ANN20
 
 
 def kept_its_period(run: Path) -> bool:
-    """The run's sensor loop met its deadlines in 9 of 10 cycles (its summary.json): only then
+    """The run's sensor loop met at least 90 % of its deadlines (its summary.json): only then
     is the SYNC interval the master's choice rather than what a loaded host left it (a suite
     beside another at load 14: cycles took 24 ms of a 20 ms period, 59 of 91 overran)."""
     loop = json.loads((run / "summary.json").read_text())["loops"]["sensor"]
-    return loop["overruns"] <= 0.1 * loop["cycles"]
+    return kept_real_time(loop["overruns"], loop["cycles"])
 
 
 def test_master_follows_cia_301_and_402_in_its_can_log(realtime_can_log: Path) -> None:

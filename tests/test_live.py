@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from host_timing import kept_real_time  # pytest puts tests/ on sys.path (no __init__.py)
 from test_layout import layout_topics  # pytest puts tests/ on sys.path (no __init__.py)
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
@@ -322,7 +323,7 @@ def test_a_live_drive_streams_what_it_writes(tmp_path: Path) -> None:
     steps = np.diff([t for t, _ in got])
     assert np.all(steps > 0) and np.all(steps % 20_000_000 == 0)
     loop = summary["loops"]["sensor"]
-    if loop["overruns"] <= 0.1 * loop["cycles"]:  # 50 Hz, unless the host could not give it
+    if kept_real_time(loop["overruns"], loop["cycles"]):  # 50 Hz, unless the host could not
         assert np.median(steps) == 20_000_000
     else:  # a loaded host skips cycles (load 14: 4 in 5 steps were 40-180 ms): counted
         assert np.sum(steps // 20_000_000 - 1) > 0, loop
@@ -429,7 +430,7 @@ def test_bench_live_streams_targets_feedback_and_results(tmp_path: Path) -> None
     steps = np.diff([t for t, _ in fb]) / 1e6  # one per SYNC: 20 ms on the wall clock
     assert len(fb) > 50
     sync = report["sync"]
-    if sync["overruns"] <= 0.1 * sync["syncs"]:  # unless the host could not give it 50 Hz
+    if kept_real_time(sync["overruns"], sync["syncs"]):  # unless the host could not give 50 Hz
         assert 15 < np.median(steps) < 25  # (load 14: median 26 ms, the bench counted it)
     from rover_hil.telemetry import encoding
 

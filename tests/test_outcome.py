@@ -8,7 +8,13 @@ import re
 from pathlib import Path
 
 from rover_hil.config import load
-from rover_hil.runtime.outcome import EXIT_REASONS, end_warnings, exit_code, why_line
+from rover_hil.runtime.outcome import (
+    EXIT_REASONS,
+    end_warnings,
+    exit_code,
+    missed_share,
+    why_line,
+)
 from rover_hil.runtime.supervisor import FATAL_MOTOR_EVENTS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -84,3 +90,12 @@ def test_end_warnings_name_saturation_and_overruns() -> None:
     assert "the sensor loop missed 73 of 373 deadlines" in out[2]
     summary["clock"] = "simulated"  # no lateness on simulated time
     assert len(end_warnings(summary, w, cfg.rover.limits)) == 2
+
+
+def test_the_missed_share_counts_skipped_deadlines_among_all_deadlines() -> None:
+    """One definition for the runtime's warning and the real-time tests (tests/host_timing)."""
+    from host_timing import kept_real_time
+
+    assert missed_share(0, 0) == 0.0 and missed_share(0, 50) == 0.0
+    assert missed_share(73, 227) == 73 / 300
+    assert kept_real_time(10, 90) and not kept_real_time(11, 90)

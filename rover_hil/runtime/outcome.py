@@ -144,15 +144,22 @@ def end_warnings(summary: dict[str, Any], thresholds: Any, limits: Any = None) -
     if summary.get("clock") == "wall":
         for loop, st in (summary.get("loops") or {}).items():
             over, cycles = st.get("overruns") or 0, st.get("cycles") or 0
-            total = over + cycles
-            if total and over / total > thresholds.overrun_share:
+            share = missed_share(over, cycles)
+            if share > thresholds.overrun_share:
                 out.append(
-                    f"real time: the {loop} loop missed {over} of {total} deadlines "
-                    f"({over / total * 100:.1f} %, warning above "
+                    f"real time: the {loop} loop missed {over} of {over + cycles} deadlines "
+                    f"({share * 100:.1f} %, warning above "
                     f"{thresholds.overrun_share * 100:g} %): the machine cannot keep up, "
                     "the run's timing is not the rover's"
                 )
     return out
+
+
+def missed_share(overruns: int, cycles: int) -> float:
+    """Share of a real-time loop's deadlines that it missed: `overruns` deadlines skipped
+    beside `cycles` run (a loop's summary counts both). 0 for a loop that never ran."""
+    total = overruns + cycles
+    return overruns / total if total else 0.0
 
 
 def _unit(limit: str) -> str:
