@@ -66,8 +66,11 @@ SYNC_COB_ID = 0x80
 NMT_COB_ID = 0x000
 HEARTBEAT_BASE = 0x700
 EMCY_BASE = 0x080
-TPDO_BASE = (0x180, 0x280)  # TPDO1, TPDO2 (predefined connection set)
+TPDO_BASE = (0x180, 0x280)  # TPDO1, TPDO2 (predefined connection set): the ones we map
 RPDO_BASE = (0x200, 0x300)
+# Every TPDO of the predefined connection set (TPDO1-4) and the SDO server's responses.
+PREDEFINED_TPDO_BASE = (0x180, 0x280, 0x380, 0x480)
+SDO_RESPONSE_BASE = 0x580
 
 # Modes of operation (0x6060) used here: profile velocity, cyclic synchronous position and
 # velocity (config/drives.yaml drive_mode, steer_mode).

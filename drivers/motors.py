@@ -172,7 +172,15 @@ def _layout(
 
 # What a drive of ours may send: EMCY, TPDO1-4, SDO response, heartbeat (function codes of
 # the CiA 301 predefined connection set, COB-ID >> 7).
-_FROM_DRIVE = {0x1, 0x3, 0x5, 0x7, 0x9, 0xB, 0xE}
+_FROM_DRIVE = frozenset(
+    base >> 7
+    for base in (
+        cia402.EMCY_BASE,
+        *cia402.PREDEFINED_TPDO_BASE,
+        cia402.SDO_RESPONSE_BASE,
+        cia402.HEARTBEAT_BASE,
+    )
+)
 
 
 class _ErrorListener(can.Listener):
@@ -184,7 +192,7 @@ class _ErrorListener(can.Listener):
         # The TPDO COB-IDs of our nodes (16 frames per SYNC): the checks below find nothing
         # in a classic frame of one of them, whatever its data, so they are not made.
         self._tpdo_cobs = frozenset(
-            (func << 7) | node for func in (0x3, 0x5, 0x7, 0x9) for node in master.nodes
+            base + node for base in cia402.PREDEFINED_TPDO_BASE for node in master.nodes
         )
 
     def on_message_received(self, msg: can.Message) -> None:
