@@ -258,7 +258,16 @@ class SensorsConfig:
 class BusConfig:
     name: str
     interface: Literal[
-        "virtual", "socketcan", "pcan", "kvaser", "ixxat", "vector", "slcan", "serial", "inprocess"
+        "virtual",
+        "socketcan",
+        "pcan",
+        "kvaser",
+        "ixxat",
+        "vector",
+        "slcan",
+        "serial",
+        "inprocess",
+        "unixsock",
     ]
     channel: str
     bitrate: int = num(gt=0, le=1_000_000)
