@@ -15,17 +15,29 @@ camera render in this one process, and counted in full as the bridge's: an upper
 rejected at once; the VO dropout limit lifted) and counts the pool's CPU of that run as the
 render's: the total is then printed both ways.
 
+`--far-end process` runs the far end as a rover's computer would see it: `firmware-sim` in a
+process of its own, on the `unixsock` bus (drivers/can_unix.py) with its serial ptys and its
+camera socket, and the bridge in this process on the hardware path (`--bus` a profile with
+`sim_link_dir`). Then no simulator thread shares this process, its GIL or its OpenCV pool,
+and every thread here is the bridge's (the far end's CPU is printed beside, from its rusage).
+
 Usage: .venv/bin/python tools/bench_budget.py [--duration S] [--quick] [--split-pool]
+       [--far-end {inprocess,process}]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import resource
+import signal
+import subprocess
 import sys
 import tempfile
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -111,11 +123,46 @@ class _Switches:
         return self.last
 
 
-def measure(out: Path, duration: float, vo_opencv: bool = True) -> dict:
+@contextlib.contextmanager
+def far_end_process(tmp: Path) -> Iterator[tuple[Path, subprocess.Popen]]:
+    """`firmware-sim` in a child process on a private `unixsock` bus; yields the bus profile
+    the bridge drives on and the child. Stopped with SIGINT (its clean stop) at the end."""
+    profile = tmp / "unix-bus.yaml"
+    profile.write_text(
+        f"interface: unixsock\nchannel: {tmp / 'can'}\nbitrate: 1000000\n"
+        f"sim_link_dir: {tmp / 'link'}\n"
+    )
+    child = subprocess.Popen(
+        [str(Path(sys.executable).parent / "firmware-sim"), "--bus", str(profile)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        for line in child.stdout:  # type: ignore[union-attr]
+            if line.strip() == "ready":
+                break
+        else:
+            raise SystemExit(f"firmware-sim ended before it was ready: {child.stderr.read()}")  # type: ignore[union-attr]
+        yield profile, child
+    finally:
+        child.send_signal(signal.SIGINT)
+        try:
+            child.wait(10)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+
+
+def measure(out: Path, duration: float, vo_opencv: bool = True, bus: Path | None = None) -> dict:
     """One real-time drive; `vo_opencv` False: VO's estimate_motion rejects every frame pair
-    at once (no OpenCV work), for the render's share of OpenCV's pool."""
+    at once (no OpenCV work), for the render's share of OpenCV's pool. `bus`: a bus profile
+    whose far end is a firmware-sim process."""
     box: dict = {}
     argv = ["drive", "--realtime", "--duration", f"{duration:g}", "--out", str(out), "--json"]
+    if bus is not None:
+        argv += ["--bus", str(bus)]
     if not vo_opencv:
         argv = ["--set", "control.safety.vo_max_dropout_s=1000000", *argv]
     from rover_hil.estimation.visual_odometry import _reject
@@ -174,11 +221,29 @@ def main() -> int:
         action="store_true",
         help="a second drive without VO's OpenCV work: OpenCV's pool CPU left is the render's",
     )
+    ap.add_argument(
+        "--far-end",
+        choices=["inprocess", "process"],
+        default="inprocess",
+        help="the simulator in this process (default) or as a firmware-sim process",
+    )
     args = ap.parse_args()
     dur = 15.0 if args.quick else args.duration
     _name_notifiers()
     tmp = Path(tempfile.mkdtemp(prefix="bench_budget-"))
-    r = measure(tmp / "run", dur)
+    far = ""
+    if args.far_end == "process":
+        with far_end_process(tmp) as (profile, child):
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            r = measure(tmp / "run", dur, bus=profile)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the child has been reaped
+        sim_cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+        far = (
+            f"; far end: firmware-sim in its own process on the unixsock bus, "
+            f"{sim_cpu:.1f} s CPU over its life (start-up included)"
+        )
+    else:
+        r = measure(tmp / "run", dur)
     wall = r["wall_s"]
     total = sum(r["bridge_cpu_s"].values())
     share = total / wall
@@ -190,7 +255,7 @@ def main() -> int:
         f"bridge CPU budget, rover-hil drive --realtime ({r['rover_s']:.1f} s, exit {r['exit']}, "
         f"VO {fps:.1f} frames/s, sensor cycles {r['sensor_cycles']} = {done:.0%} of "
         f"{r['sensor_hz']:g} Hz, "
-        f"{r['sensor_overruns']} overruns); run in {tmp}"
+        f"{r['sensor_overruns']} overruns); run in {tmp}{far}"
     )
     cycles = max(r["sensor_cycles"], 1)
     for comp, sec in sorted(r["bridge_cpu_s"].items(), key=lambda kv: -kv[1]):
