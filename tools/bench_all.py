@@ -109,6 +109,10 @@ def main() -> int:
             "The bridge's own CPU (real time, with VO)",
             ["tools/bench_budget.py"] + (["--quick"] if q else []),
         ),
+        (
+            "The bridge's own CPU, firmware-sim in a process of its own (real time, with VO)",
+            ["tools/bench_budget.py", "--far-end", "process"] + (["--quick"] if q else []),
+        ),
     ]
     if not q:  # five minutes on its own
         benches.append(("Test suite (make test)", ["tools/bench_suite.py"]))
