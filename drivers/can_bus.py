@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 
 # Interfaces whose bitrate is set outside the process (ip link for SocketCAN): passing one
 # to python-can would be ignored or rejected, so it is left out.
-_NO_BITRATE = frozenset({"socketcan", "virtual", "inprocess", "unixsock"})
+_NO_BITRATE = frozenset({"socketcan", "virtual", "inprocess", "localbus"})
 
 
 class BusOpenError(ConfigError):

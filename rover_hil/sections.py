@@ -267,7 +267,7 @@ class BusConfig:
         "slcan",
         "serial",
         "inprocess",
-        "unixsock",
+        "localbus",
     ]
     channel: str
     bitrate: int = num(gt=0, le=1_000_000)

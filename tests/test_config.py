@@ -106,7 +106,7 @@ BAD = [
         "bus/sim.yaml",
         "interface: inprocess",
         "interface: carrier-pigeon",
-        "{f}: interface: must be one of virtual, socketcan, pcan, kvaser, ixxat, vector, slcan, serial, inprocess, unixsock (got 'carrier-pigeon')",
+        "{f}: interface: must be one of virtual, socketcan, pcan, kvaser, ixxat, vector, slcan, serial, inprocess, localbus (got 'carrier-pigeon')",
     ),
     (
         "drives.yaml",

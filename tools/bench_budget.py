@@ -16,7 +16,7 @@ rejected at once; the VO dropout limit lifted) and counts the pool's CPU of that
 render's: the total is then printed both ways.
 
 `--far-end process` runs the far end as a rover's computer would see it: `firmware-sim` in a
-process of its own, on the `unixsock` bus (drivers/can_unix.py) with its serial ptys and its
+process of its own, on the `localbus` bus (drivers/can_local.py) with its serial ptys and its
 camera socket, and the bridge in this process on the hardware path (`--bus` a profile with
 `sim_link_dir`). Then no simulator thread shares this process, its GIL or its OpenCV pool,
 and every thread here is the bridge's (the far end's CPU is printed beside, from its rusage).
@@ -125,11 +125,11 @@ class _Switches:
 
 @contextlib.contextmanager
 def far_end_process(tmp: Path) -> Iterator[tuple[Path, subprocess.Popen]]:
-    """`firmware-sim` in a child process on a private `unixsock` bus; yields the bus profile
+    """`firmware-sim` in a child process on a private `localbus` bus; yields the bus profile
     the bridge drives on and the child. Stopped with SIGINT (its clean stop) at the end."""
-    profile = tmp / "unix-bus.yaml"
+    profile = tmp / "local-bus.yaml"
     profile.write_text(
-        f"interface: unixsock\nchannel: {tmp / 'can'}\nbitrate: 1000000\n"
+        f"interface: localbus\nchannel: {tmp / 'can'}\nbitrate: 1000000\n"
         f"sim_link_dir: {tmp / 'link'}\n"
     )
     child = subprocess.Popen(
@@ -239,12 +239,13 @@ def main() -> int:
         after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the child has been reaped
         sim_cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
         far = (
-            f"; far end: firmware-sim in its own process on the unixsock bus, "
+            f"; far end: firmware-sim in its own process on the localbus bus, "
             f"{sim_cpu:.1f} s CPU over its life (start-up included)"
         )
     else:
         r = measure(tmp / "run", dur)
     wall = r["wall_s"]
+    excluded = "this tool's sampler threads" if far else "simulator threads"
     total = sum(r["bridge_cpu_s"].values())
     share = total / wall
     fps = (r["vo_frames"] or 0) / wall
@@ -272,7 +273,7 @@ def main() -> int:
     print(
         f"bridge total: baseline one core for {wall:.1f} s wall, ours {share:6.2%} of it "
         f"({total:.2f} s CPU), ratio to goal {GOAL_SHARE:.0%}: {share / GOAL_SHARE:5.2f}  "
-        f"[{'ok' if share <= GOAL_SHARE else 'MISSED'}]   (simulator threads, excluded: "
+        f"[{'ok' if share <= GOAL_SHARE else 'MISSED'}]   ({excluded}, excluded: "
         f"{r['sim_cpu_s'] / wall:.1%})"
     )
     if args.split_pool:

@@ -1,31 +1,40 @@
-"""The `unixsock` python-can interface (drivers/can_unix.py): a CAN bus between processes of
-one machine without vcan, and on it the two-process run of the hardware path on this host:
-`firmware-sim` in its own process with its ptys and camera socket, `rover-hil drive` through
-the hardware builder, as the VM job does on SocketCAN (tests/test_vcan_two_process.py)."""
+"""The `localbus` python-can interface (drivers/can_local.py): a CAN bus between processes of
+one machine without vcan, and on it the two-process runs of the hardware path on this host:
+`firmware-sim` in its own process with its ptys and camera socket, `rover-hil drive` and
+`rover-hil bench` through the hardware builder, as the VM job does on SocketCAN (tests/test_vcan_two_process.py)."""
 
 from __future__ import annotations
 
 import json
-import logging
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
 import pytest
 
-from drivers.can_unix import UnixSocketBus
+from drivers.can_local import LocalBus
 from rover_hil.telemetry.reader import read_can_log
 
 ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 
 
+def _profile(tmp_path: Path) -> Path:
+    profile = tmp_path / "local.yaml"
+    profile.write_text(
+        f"interface: localbus\nchannel: {tmp_path / 'can'}\nbitrate: 1000000\n"
+        f"sim_link_dir: {tmp_path / 'link'}\n"
+    )
+    return profile
+
+
 def _bus(tmp_path: Path, **kw: object) -> can.BusABC:
-    return can.Bus(interface="unixsock", channel=str(tmp_path / "can"), **kw)
+    return can.Bus(interface="localbus", channel=str(tmp_path / "can"), **kw)
 
 
 def test_frames_reach_every_other_bus_with_their_kind_and_the_sender_its_own_copy(
@@ -34,7 +43,7 @@ def test_frames_reach_every_other_bus_with_their_kind_and_the_sender_its_own_cop
     a = _bus(tmp_path, receive_own_messages=True)
     b, c = _bus(tmp_path), _bus(tmp_path)
     try:
-        assert isinstance(a, UnixSocketBus)
+        assert isinstance(a, LocalBus)
         sent = [
             can.Message(arbitration_id=0x181, data=bytes(range(8)), is_extended_id=False),
             can.Message(arbitration_id=0x1ABCDEF, data=b"\x01", is_extended_id=True),
@@ -58,7 +67,7 @@ def test_frames_reach_every_other_bus_with_their_kind_and_the_sender_its_own_cop
     finally:
         for bus in (a, b, c):
             bus.shutdown()
-    assert list((tmp_path / "can").iterdir()) == []  # every socket removed at shutdown
+    assert list((tmp_path / "can").iterdir()) == []  # every announcement removed at shutdown
 
 
 def test_a_bus_that_joins_later_gets_the_next_frame(tmp_path: Path) -> None:
@@ -76,12 +85,18 @@ def test_a_bus_that_joins_later_gets_the_next_frame(tmp_path: Path) -> None:
         a.shutdown()
 
 
-def test_a_socket_left_by_a_dead_process_is_removed_and_frames_go_on(tmp_path: Path) -> None:
+def test_an_announcement_left_by_a_dead_process_is_removed_and_frames_go_on(
+    tmp_path: Path,
+) -> None:
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     (tmp_path / "can").mkdir()
-    stale = tmp_path / "can" / "99999-dead.can"
-    s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    s.bind(str(stale))
-    s.close()  # the file stays, nobody reads it: what a killed process leaves
+    stale = tmp_path / "can" / f"{dead.stdout.strip()}-9.can"  # what a killed process leaves
+    stale.touch()
     a, b = _bus(tmp_path), _bus(tmp_path)
     try:
         a.send(can.Message(arbitration_id=0x100, data=b"\x01", is_extended_id=False))
@@ -92,22 +107,24 @@ def test_a_socket_left_by_a_dead_process_is_removed_and_frames_go_on(tmp_path: P
         b.shutdown()
 
 
-def test_a_peer_that_does_not_read_loses_frames_and_the_sender_goes_on(
-    tmp_path: Path, caplog: pytest.LogCaptureFixture
-) -> None:
-    a = _bus(tmp_path, send_timeout=0.01)
-    deaf = _bus(tmp_path)
+def test_a_bus_that_does_not_read_loses_its_own_frames_only(tmp_path: Path) -> None:
+    """As on SocketCAN: its queue overflows, the sender never waits, the others get all."""
+    a, deaf, other = _bus(tmp_path), _bus(tmp_path), _bus(tmp_path)
     try:
-        with caplog.at_level(logging.WARNING, logger="drivers.can_unix"):
-            for i in range(40):  # more than any datagram queue holds (net.unix.max_dgram_qlen)
-                a.send(can.Message(arbitration_id=0x200, data=bytes([i]), is_extended_id=False))
-        lost = [r for r in caplog.records if "does not read its frames" in r.getMessage()]
-        assert len(lost) == 1  # once per peer
-        first = deaf.recv(1.0)
-        assert first is not None and first.data == b"\x00"  # what it kept is in order
+        t0 = time.monotonic()
+        for i in range(2000):  # more than a socket's default receive buffer holds
+            a.send(can.Message(arbitration_id=0x200, data=i.to_bytes(2, "little")))
+            if i % 100 == 99:  # the reading bus reads as it goes
+                got = [other.recv(1.0) for _ in range(100)]
+                assert [int.from_bytes(m.data, "little") for m in got] == list(range(i - 99, i + 1))
+        assert time.monotonic() - t0 < 10.0  # never blocked on the deaf one
+        kept = []
+        while (m := deaf.recv(0.05)) is not None:
+            kept.append(int.from_bytes(m.data, "little"))
+        assert 0 < len(kept) < 2000 and kept == list(range(len(kept)))  # the first, in order
     finally:
-        a.shutdown()
-        deaf.shutdown()
+        for bus in (a, deaf, other):
+            bus.shutdown()
 
 
 def test_frames_cross_between_two_processes(tmp_path: Path) -> None:
@@ -119,7 +136,7 @@ def test_frames_cross_between_two_processes(tmp_path: Path) -> None:
             textwrap.dedent(
                 f"""
                 import can
-                bus = can.Bus(interface="unixsock", channel={str(tmp_path / "can")!r})
+                bus = can.Bus(interface="localbus", channel={str(tmp_path / "can")!r})
                 print("ready", flush=True)
                 while True:
                     m = bus.recv(5.0)
@@ -151,14 +168,11 @@ def test_frames_cross_between_two_processes(tmp_path: Path) -> None:
             child.kill()
 
 
-def test_a_real_time_drive_against_a_firmware_sim_process_on_this_host(tmp_path: Path) -> None:
-    """The hardware builder end to end without a VM: CAN between two processes, the serial
-    lines on ptys, the camera through firmware-sim's socket (VO on its frames)."""
-    profile = tmp_path / "unix.yaml"
-    profile.write_text(
-        f"interface: unixsock\nchannel: {tmp_path / 'can'}\nbitrate: 1000000\n"
-        f"sim_link_dir: {tmp_path / 'link'}\n"
-    )
+@pytest.fixture
+def firmware_sim(tmp_path: Path) -> Iterator[Path]:
+    """A firmware-sim process (ideal profile, camera on) on a private local bus; yields the
+    bus profile. Afterwards: it stopped cleanly on SIGINT, no announcement is left."""
+    profile = _profile(tmp_path)
     sim = subprocess.Popen(
         [str(BIN / "firmware-sim"), "--bus", str(profile), "--sim-profile", "ideal"],
         cwd=ROOT,
@@ -173,23 +187,7 @@ def test_a_real_time_drive_against_a_firmware_sim_process_on_this_host(tmp_path:
             if line.strip() == "ready":
                 break
         assert lines and lines[-1].strip() == "ready", (lines, sim.stderr.read())
-        out = tmp_path / "run"
-        drive = subprocess.run(
-            [str(BIN / "rover-hil"), "drive", "--bus", str(profile), "--realtime"]
-            + ["--duration", "3", "--out", str(out), "--json"],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        assert drive.returncode == 0, drive.stderr[-2000:]
-        summary = json.loads(drive.stdout)
-        assert summary["exit_reason"] == "duration" and summary["clock"] == "wall"
-        assert summary["ground_truth"] is False  # no simulator in this process
-        assert summary["vo"]["frames"] > 30  # the camera socket's frames reached VO
-        frames = read_can_log(out / "can.log")
-        senders = {f.arbitration_id - 0x180 for f in frames if 0x181 <= f.arbitration_id <= 0x188}
-        assert senders == set(range(1, 9))  # TPDO1 of every drive came over the unix bus
+        yield profile
     finally:
         sim.send_signal(signal.SIGINT)
         try:
@@ -197,4 +195,40 @@ def test_a_real_time_drive_against_a_firmware_sim_process_on_this_host(tmp_path:
         finally:
             if sim.poll() is None:
                 sim.kill()
-    assert list((tmp_path / "can").iterdir()) == []  # both ends removed their sockets
+    assert list((tmp_path / "can").iterdir()) == []  # both ends removed their announcements
+
+
+def _rover_hil(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [str(BIN / "rover-hil"), *args], cwd=ROOT, capture_output=True, text=True, timeout=180
+    )
+
+
+def test_a_real_time_drive_against_a_firmware_sim_process_on_this_host(
+    firmware_sim: Path, tmp_path: Path
+) -> None:
+    """The hardware builder end to end without a VM: CAN between two processes, the serial
+    lines on ptys, the camera through firmware-sim's socket (VO on its frames)."""
+    out = tmp_path / "run"
+    drive = _rover_hil(
+        "drive", "--bus", str(firmware_sim), "--realtime", "--duration", "3", "--out", str(out),
+        "--json",
+    )  # fmt: skip
+    assert drive.returncode == 0, drive.stderr[-2000:]
+    summary = json.loads(drive.stdout)
+    assert summary["exit_reason"] == "duration" and summary["clock"] == "wall"
+    assert summary["ground_truth"] is False  # no simulator in this process
+    assert summary["vo"]["frames"] > 30  # the camera socket's frames reached VO
+    frames = read_can_log(out / "can.log")
+    senders = {f.arbitration_id - 0x180 for f in frames if 0x181 <= f.arbitration_id <= 0x188}
+    assert senders == set(range(1, 9))  # TPDO1 of every drive came over the local bus
+
+
+def test_the_motor_bench_against_a_firmware_sim_process_on_this_host(firmware_sim: Path) -> None:
+    """The bench opens a second bus beside the session's (its SYNC and heartbeat checks):
+    neither may stall the simulator's answers (as Unix datagram sockets did: docs/vcan.md)."""
+    bench = _rover_hil(
+        "bench", "--bus", str(firmware_sim), "--motor", "1", "--motor", "5", "--json"
+    )
+    report = json.loads(bench.stdout) if bench.stdout.strip() else {}
+    assert bench.returncode == 0, (report.get("failed"), bench.stderr[-2000:])
