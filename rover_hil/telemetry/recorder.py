@@ -5,7 +5,7 @@ The MCAP is written by the Foxglove SDK (foxglove-sdk: `foxglove.open_mcap`, one
 per topic, rover_hil.telemetry.encoding for what goes on each). The loops never call the SDK:
 they only call `log*()` and the CAN listener, each of which encodes the message (protobuf by
 the SDK's Rust core, or orjson) and appends it to one bounded queue. One writer thread drains
-it into the SDK and can.log every `DRAIN_INTERVAL_S` (20 ms). The queue is a plain deque, not a
+it into the SDK and can.log every `DRAIN_INTERVAL_S` (100 ms). The queue is a plain deque, not a
 queue.Queue: a cycle of the drive makes about fifty items (a dozen messages, the CAN frames),
 and a Queue's lock and wake-up of the writer per item cost more CPU than encoding them
 (docs/PERFORMANCE.md, "Bridge CPU and telemetry"). Consequences, by design:
@@ -80,10 +80,11 @@ RECORDER_METADATA = "rover_hil.recorder"  # who wrote the file, in which encodin
 CLOCK_RULE = "log_time_ns = start_ns + round(run_time_s * 1e9)"
 CLOCKS = ("wall", "simulated")
 # How often the writer takes what has been queued: files are flushed every flush_interval_s
-# (0.5 s) anyway, so this only bounds how late a message reaches the SDK's open chunk; one
-# sensor period, so that one drain is about one cycle's items (the SDK holds the GIL while it
-# takes them: a long drain would delay the loops).
-DRAIN_INTERVAL_S = 0.02
+# (0.5 s) anyway, so this only bounds how late a message reaches the SDK's open chunk. Five
+# sensor periods: each drain is a wake of the writer (30-90 us of CPU on a small VM), and at
+# one per period the wakes were half the writer's CPU in real time; five cycles' items take
+# the GIL for about 0.5 ms, well inside a 20 ms period (docs/PERFORMANCE.md, round 5 telemetry).
+DRAIN_INTERVAL_S = 0.1
 
 encode = encoding.encode_json  # the JSON of our own channels (kept under its old name)
 
