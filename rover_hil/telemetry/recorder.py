@@ -81,9 +81,10 @@ CLOCK_RULE = "log_time_ns = start_ns + round(run_time_s * 1e9)"
 CLOCKS = ("wall", "simulated")
 # How often the writer takes what has been queued: files are flushed every flush_interval_s
 # (0.5 s) anyway, so this only bounds how late a message reaches the SDK's open chunk. Five
-# sensor periods: each drain is a wake of the writer (30-90 us of CPU on a small VM), and at
-# one per period the wakes were half the writer's CPU in real time; five cycles' items take
-# the GIL for about 0.5 ms, well inside a 20 ms period (docs/PERFORMANCE.md, round 5 telemetry).
+# sensor periods: each drain is a wake of the writer (30-90 us of CPU on a small VM); at one
+# per period, draining five times less often cut the writer's CPU in real time by 20-35 %.
+# Five cycles' items take the GIL for about 0.5 ms, well inside a 20 ms period
+# (docs/PERFORMANCE.md, round 5 telemetry).
 DRAIN_INTERVAL_S = 0.1
 
 encode = encoding.encode_json  # the JSON of our own channels (kept under its old name)
