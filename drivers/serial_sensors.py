@@ -6,16 +6,25 @@ bytes to the pure decoder of drivers/serial_frames.py, stamps samples with time.
 on receipt, keeps the latest one and wakes asyncio waiters with call_soon_threadsafe.
 
 A frame at the line's baud rate trickles in over its byte times (26 bytes at 19200 baud:
-13.5 ms), delivered a byte or a burst at a time. Once a read has left the start of a frame
-pending, the reader sleeps for the byte times of the rest of it before reading again, so
+13.5 ms), delivered a byte or a burst at a time. On a port that can do neither of the reads
+below (pyserial's loop://, a socket), once a read has left the start of a frame pending, the
+reader sleeps for the byte times of the rest of it before reading again, so
 it wakes about once per frame instead of once per burst (docs/PERFORMANCE.md, "Bridge CPU
 and telemetry"); the rest cannot have arrived earlier, so this costs no latency beyond the
 sleep's own wake-up. On a port whose waiting read(n) wakes once, when n bytes are there
 (`wakes_reader_at_size`: the `inprocess://` line), the reader instead asks for the bytes that
 complete the frame begun (a whole frame at a boundary): one wake a frame, and still no
-latency, since no frame can complete with fewer bytes. A lockstep far end writes at no baud
+latency, since no frame can complete with fewer bytes. A posix tty (a serial device, a
+pty) gets the same read by termios: with VTIME 0 the kernel reports it readable only once
+VMIN bytes are there, so the reader sets VMIN to those bytes (at most 255) and pyserial's
+read wakes it once per frame (docs/PERFORMANCE.md, "Round 5: a wake per frame on real serial
+lines"). Bytes fewer than VMIN are not readable at all: they complete no frame, so no sample
+waits for them, and they are decoded when the read times out, is cancelled (close(), a
+lockstep wait) or the frame's rest comes. On Linux the kernel still wakes the waiting thread
+in poll() for every chunk that arrives (n_tty), but only to find too few bytes: that costs a
+context switch, not a return into Python. A lockstep far end writes at no baud
 rate at all and the bridge waits for its bytes (wait_bytes): that wait cuts the sleep or the
-read short, and neither starts while it lasts.
+read short (on a tty: VMIN 1), and neither starts while it lasts.
 
 Lockstep on an in-process line (`in_writer=True` and a port with `deliver_in_writer`, the
 `inprocess://` lines of drivers/serial_urls): there is no reader thread; the simulator's
@@ -31,6 +40,14 @@ import time
 from typing import Any, Generic, TypeVar
 
 import serial
+
+try:
+    import termios
+
+    _TTY_ERRORS: tuple[type[BaseException], ...] = (termios.error,)
+except ImportError:  # not posix: no tty reads by VMIN, the frame sleep instead
+    termios = None  # type: ignore[assignment]
+    _TTY_ERRORS = ()
 
 import drivers.serial_urls  # noqa: F401  (pyserial opens inprocess:// URLs through it)
 from drivers.serial_frames import (
@@ -65,6 +82,8 @@ READ_TIMEOUT_S = 0.25
 # After a read error (device unplugged, pty master gone), wait this long before retrying so
 # a dead port does not spin a core.
 RETRY_DELAY_S = 0.1
+# termios' VMIN is one byte (cc_t): a frame longer than this completes in two wakes.
+VMIN_MAX = 255
 
 
 class SerialSensor(Generic[T]):
@@ -115,10 +134,17 @@ class SerialSensor(Generic[T]):
         self._in_writer = in_writer and hasattr(self._ser, "deliver_in_writer")
         self._delivering = False
         # A port whose waiting read(n) wakes once, when n bytes are there (inprocess://), is
-        # read a frame at a time; any other (a tty's read wakes per chunk that arrives) gets
-        # the frame sleep below (module docstring).
+        # read a frame at a time, and so is a posix tty by its VMIN (_read_tty); any other
+        # (loop://: its read wakes per byte) gets the frame sleep below (module docstring).
         self._whole_reads = bool(getattr(self._ser, "wakes_reader_at_size", False))
         self._frame_rest = decoder.frame_len  # bytes that complete the frame begun
+        # A posix tty: poll() reports it readable once VMIN bytes are there (module
+        # docstring); the port it was looked up for, its fd (None: not such a port), the
+        # VMIN the reader set (None: pyserial's own) and the one found before.
+        self._tty_port: serial.SerialBase | None = None
+        self._tty_fd: int | None = None
+        self._vmin: int | None = None
+        self._vmin_found = 0
 
     def _open(self, port: str) -> serial.SerialBase:
         try:
@@ -161,6 +187,8 @@ class SerialSensor(Generic[T]):
             self._thread.join(timeout=max(1.0, 20 * self._read_timeout_s))
             if self._thread.is_alive():
                 log.warning("%s: reader thread did not stop", self.name)
+            else:
+                self._restore_vmin()
         if self._own and ser is not None:
             ser.close()
         self._waiters.wake_all()
@@ -179,7 +207,11 @@ class SerialSensor(Generic[T]):
                 if ser is None or not ser.is_open:
                     raise serial.SerialException("port is closed")
                 whole = self._whole_reads and self._bytes_target == float("inf")
-                if whole:
+                tty = self._tty(ser)
+                if tty is not None:
+                    data = self._read_tty(ser, tty)
+                    whole = True  # the kernel held it back till the frame's bytes were there
+                elif whole:
                     # The bytes that complete the frame begun (a whole one at a boundary): no
                     # frame can complete with fewer, and the port wakes us once they are there.
                     data = ser.read(max(self._frame_rest, ser.in_waiting))
@@ -190,8 +222,9 @@ class SerialSensor(Generic[T]):
                     more = ser.in_waiting if data else 0
                     if more:
                         data += ser.read(more)
-            except (serial.SerialException, OSError, TypeError) as e:
-                # TypeError: pyserial can raise it when the port is closed under a read.
+            except (serial.SerialException, OSError, TypeError, *_TTY_ERRORS) as e:
+                # TypeError: pyserial can raise it when the port is closed under a read;
+                # termios.error: setting VMIN on a tty whose far end is gone.
                 if self._stop.is_set():
                     break
                 self._on_read_error(e)
@@ -205,6 +238,62 @@ class SerialSensor(Generic[T]):
                 # unless someone waits for bytes that are already written (lockstep).
                 self._nudge.wait((self._decoder.frame_len - pending) * self._byte_time_s)
                 self._nudge.clear()
+
+    def _tty(self, ser: serial.SerialBase) -> int | None:
+        """The fd of `ser` if it is a posix tty whose VMIN the reader may set, else None
+        (looked up once per port object: a reopen after an error makes a new one)."""
+        if ser is not self._tty_port:
+            self._tty_port, self._tty_fd, self._vmin = ser, None, None
+            fd = getattr(ser, "fd", None)
+            if termios is not None and isinstance(fd, int) and hasattr(ser, "cancel_read"):
+                try:
+                    cc = termios.tcgetattr(fd)[6]
+                except (*_TTY_ERRORS, OSError):  # not a tty (a socket://, a pipe)
+                    cc = None
+                # VTIME 0 only: with an inter-byte timeout (VTIME > 0) poll() is readable at
+                # the first byte, whatever VMIN says.
+                if cc is not None and cc[termios.VTIME] in (0, b"\x00"):
+                    self._tty_fd = fd
+                    found = cc[termios.VMIN]
+                    self._vmin_found = found if isinstance(found, int) else ord(found)
+        return self._tty_fd
+
+    def _set_vmin(self, fd: int, vmin: int) -> None:
+        if vmin == self._vmin:
+            return
+        attrs = termios.tcgetattr(fd)
+        attrs[6][termios.VMIN] = vmin
+        termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        self._vmin = vmin
+
+    def _restore_vmin(self) -> None:
+        """Give a port back with the VMIN it had (a borrowed one is read on by its owner)."""
+        if self._tty_fd is None or self._vmin is None:
+            return
+        ser = self._tty_port
+        if ser is None or not ser.is_open:
+            return
+        try:
+            self._set_vmin(self._tty_fd, self._vmin_found)
+        except (*_TTY_ERRORS, OSError):  # the far end is gone: nothing to give back
+            pass
+
+    def _read_tty(self, ser: serial.SerialBase, fd: int) -> bytes:
+        """One read from a posix tty that wakes once the frame begun can be complete: VMIN
+        is the bytes that complete it, so poll() inside pyserial's read reports nothing
+        sooner (no frame can complete with fewer bytes: no latency, and a sample's stamp is
+        the wake at its last byte). Bytes fewer than VMIN on a line gone silent are not
+        readable at all: when the read times out (or close() or a lockstep wait cancels
+        it) they are taken at once with VMIN 1. A lockstep wait (wait_bytes) reads with
+        VMIN 1, as bytes come."""
+        lockstep = self._bytes_target != float("inf")
+        want = 1 if lockstep else max(1, min(self._frame_rest, VMIN_MAX))
+        self._set_vmin(fd, want)
+        data = ser.read(max(want, ser.in_waiting))
+        if not data and want > 1 and not self._stop.is_set() and ser.in_waiting:
+            self._set_vmin(fd, 1)  # readable with what is there
+            data = ser.read(ser.in_waiting)
+        return data
 
     def _received(self, data: bytes) -> int:
         """Decode bytes just read (the reader thread) or written (in_writer); the bytes of a
@@ -277,7 +366,7 @@ class SerialSensor(Generic[T]):
                 return False
             self._bytes_target = n_bytes  # the reader wakes us when it gets there
             self._nudge.set()  # and does not sleep through a frame it has begun
-            if self._whole_reads and self._ser is not None:
+            if (self._whole_reads or self._tty_fd is not None) and self._ser is not None:
                 self._ser.cancel_read()  # nor wait in a read for the rest of one
             return KEEP_WAITING
 

@@ -277,7 +277,7 @@ def test_paced_bytes_leave_in_bursts_and_keep_up_with_the_line_rate(cfg) -> None
 @pytest.mark.parametrize("mode", ["inprocess", "pty"])
 def test_a_paced_frame_is_read_in_about_one_wake_not_one_per_burst(cfg, mode) -> None:
     """At 19200 baud a 26-byte line takes 13.5 ms and arrives in ~1 ms bursts (the pacing
-    quantum): the reader sleeps through the rest of a frame it has begun instead of waking
+    quantum): the reader's read waits for the rest of a frame it has begun instead of waking
     for every burst (13 reads a frame before), and still gets every frame intact."""
     baud = cfg.sensors.inclinometer.baud
     emu = InclinometerEmulator(cfg, np.random.default_rng(5))
@@ -307,10 +307,9 @@ def test_a_paced_frame_is_read_in_about_one_wake_not_one_per_burst(cfg, mode) ->
 
     reads, st = asyncio.run(run())
     assert (st["frames"], st["crc_errors"], st["framing_errors"], st["resyncs"]) == (n, 0, 0, 0)
-    # (Measured: 3 reads a frame, one of them the idle timeout between frames; 15-23 before.)
-    assert reads <= 6 * n, f"{reads} reads for {n} frames"
-    if mode == "inprocess":  # its waiting read(n) wakes once n bytes are there: one a frame
-        assert reads <= 1.5 * n, f"{reads} reads for {n} frames"  # (measured: 21 for 20)
+    # Both wake a waiting read once n bytes are there (the pty by its VMIN): one a frame
+    # (measured: 21 for 20 on both; the frame sleep read 3 a frame, 15-23 before it).
+    assert reads <= 1.5 * n, f"{reads} reads for {n} frames"
 
 
 def test_a_lockstep_wait_for_bytes_cuts_the_frame_sleep_short(cfg) -> None:
