@@ -17,12 +17,12 @@ complete the frame begun (a whole frame at a boundary): one wake a frame, and st
 latency, since no frame can complete with fewer bytes. A posix tty (a serial device, a
 pty) gets the same read by termios: with VTIME 0 the kernel reports it readable only once
 VMIN bytes are there, so the reader sets VMIN to those bytes (at most 255) and pyserial's
-read wakes it once per frame (docs/PERFORMANCE.md, "Round 5: a wake per frame on real serial
-lines"). Bytes fewer than VMIN are not readable at all: they complete no frame, so no sample
-waits for them, and they are decoded when the read times out, is cancelled (close(), a
-lockstep wait) or the frame's rest comes. On Linux the kernel still wakes the waiting thread
-in poll() for every chunk that arrives (n_tty), but only to find too few bytes: that costs a
-context switch, not a return into Python. A lockstep far end writes at no baud
+read returns once per frame (docs/PERFORMANCE.md, "Round 5: a wake per frame on real serial
+lines"). Bytes fewer than VMIN complete no frame, so no sample waits for them: those there
+when a read starts are taken at once, those that come during it when the frame's rest comes
+or the read times out or is cancelled (close(), a lockstep wait). On Linux the kernel still
+wakes the thread waiting in poll() for every chunk that arrives (n_tty), only to find too
+few bytes: a context switch, not a return into Python. A lockstep far end writes at no baud
 rate at all and the bridge waits for its bytes (wait_bytes): that wait cuts the sleep or the
 read short (on a tty: VMIN 1), and neither starts while it lasts.
 
@@ -35,6 +35,7 @@ lockstep), so waiting for them needs no thread wake. Any other port gets the rea
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from typing import Any, Generic, TypeVar
@@ -282,17 +283,22 @@ class SerialSensor(Generic[T]):
         """One read from a posix tty that wakes once the frame begun can be complete: VMIN
         is the bytes that complete it, so poll() inside pyserial's read reports nothing
         sooner (no frame can complete with fewer bytes: no latency, and a sample's stamp is
-        the wake at its last byte). Bytes fewer than VMIN on a line gone silent are not
-        readable at all: when the read times out (or close() or a lockstep wait cancels
-        it) they are taken at once with VMIN 1. A lockstep wait (wait_bytes) reads with
-        VMIN 1, as bytes come."""
+        the wake at its last byte). Bytes fewer than VMIN are not readable to poll(), but a
+        read of the non-blocking fd returns them: those already there when the read starts
+        are taken at once (they never wait for the rest), those that come during it when it
+        times out or is cancelled (close(), a lockstep wait). A lockstep wait (wait_bytes)
+        reads with VMIN 1, as bytes come."""
         lockstep = self._bytes_target != float("inf")
         want = 1 if lockstep else max(1, min(self._frame_rest, VMIN_MAX))
         self._set_vmin(fd, want)
-        data = ser.read(max(want, ser.in_waiting))
-        if not data and want > 1 and not self._stop.is_set() and ser.in_waiting:
-            self._set_vmin(fd, 1)  # readable with what is there
-            data = ser.read(ser.in_waiting)
+        waiting = ser.in_waiting
+        if 0 < waiting < want:
+            return os.read(fd, waiting)  # pyserial's fd is non-blocking: what is there
+        data = ser.read(max(want, waiting))
+        if not data and not self._stop.is_set():
+            waiting = ser.in_waiting
+            if waiting:
+                data = os.read(fd, waiting)
         return data
 
     def _received(self, data: bytes) -> int:

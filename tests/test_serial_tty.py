@@ -18,6 +18,7 @@ import serial
 
 from drivers.serial_frames import (
     GYRO_FRAME_LEN,
+    INCLINO_FRAME_LEN,
     GyroDecoder,
     InclinometerDecoder,
     encode_gyro,
@@ -232,6 +233,33 @@ def test_a_line_gone_silent_mid_frame() -> None:
                 sensor.close()
 
     asyncio.run(run())
+
+
+def test_bytes_there_when_a_read_starts_are_decoded_at_once() -> None:
+    """Bytes already waiting when the reader starts a read, fewer than its VMIN (the rest
+    of a line begun), are taken at once (a non-blocking read), not at the 10 s time-out."""
+
+    async def run() -> tuple[float, int]:
+        with SerialLink("pty", baud=INCLINO_BAUD, name="incl") as link:
+            port = serial.serial_for_url(link.path, INCLINO_BAUD, timeout=0.5)
+            link.write(encode_inclinometer(1.0, 2.0)[:9])
+            assert await _until(lambda: port.in_waiting == 9)
+            sensor = SerialSensor(
+                port, INCLINO_BAUD, InclinometerDecoder(), "incl", read_timeout_s=10.0
+            )
+            t = time.monotonic()
+            sensor.start()
+            try:
+                assert await _until(lambda: sensor.stats["bytes"] == 9)
+                waited = time.monotonic() - t
+                assert await _until(lambda: _vmin(port) == INCLINO_FRAME_LEN - 9)
+                return waited, sensor.count
+            finally:
+                sensor.close()
+                port.close()
+
+    waited, count = asyncio.run(run())
+    assert waited < 2.0 and count == 0
 
 
 def test_close_while_a_frame_is_begun_is_prompt_and_gives_the_port_back() -> None:
