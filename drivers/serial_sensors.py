@@ -43,6 +43,7 @@ from typing import Any, Generic, TypeVar
 import serial
 
 try:
+    import fcntl
     import termios
 
     _TTY_ERRORS: tuple[type[BaseException], ...] = (termios.error,)
@@ -249,6 +250,9 @@ class SerialSensor(Generic[T]):
             if termios is not None and isinstance(fd, int) and hasattr(ser, "cancel_read"):
                 try:
                     cc = termios.tcgetattr(fd)[6]
+                    # The bytes below VMIN are taken by a read that must not wait for VMIN.
+                    if not fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_NONBLOCK:
+                        cc = None
                 except (*_TTY_ERRORS, OSError):  # not a tty (a socket://, a pipe)
                     cc = None
                 # VTIME 0 only: with an inter-byte timeout (VTIME > 0) poll() is readable at

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import fcntl
+import os
 import termios
 import time
 
@@ -333,3 +335,25 @@ def test_ports_that_are_not_ttys_keep_their_own_reads() -> None:
             assert sensor._tty_fd is None  # noqa: SLF001
         finally:
             sensor.close()
+
+
+def test_a_tty_with_a_blocking_fd_keeps_the_frame_sleep() -> None:
+    """The bytes below VMIN are taken by a read that must not wait: on a blocking fd that
+    read would wait for VMIN, so such a port is read as before, frames intact."""
+    with SerialLink("pty", baud=GYRO_BAUD, name="gyro") as link:
+        port = serial.serial_for_url(link.path, GYRO_BAUD, timeout=0.25)
+        flags = fcntl.fcntl(port.fd, fcntl.F_GETFL)
+        fcntl.fcntl(port.fd, fcntl.F_SETFL, flags & ~os.O_NONBLOCK)
+        vmin_before = _vmin(port)
+        sensor = open_gyro(port, GYRO_BAUD)
+        try:
+            for k in range(3):
+                link.write(encode_gyro(k, 1, 1.0))
+            deadline = time.monotonic() + 5.0
+            while sensor.count < 3 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert sensor.count == 3
+            assert sensor._tty_fd is None and _vmin(port) == vmin_before  # noqa: SLF001
+        finally:
+            sensor.close()
+            port.close()
