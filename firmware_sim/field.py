@@ -74,6 +74,32 @@ class GaussianField:
         return np.stack([(s * self._k[0]).sum(axis=-1), (s * self._k[1]).sum(axis=-1)])
 
 
+class GaussianFields:
+    """Several GaussianFields of as many features, evaluated at the same points in one pass
+    (the field's packing and the terrain's two fields under the four wheels, every SYNC: on
+    4 points numpy's per-call cost was a third of each field's). Element for element the
+    same products, sums and cosines as each field's own call, and each field's features
+    summed by the same reduction over a contiguous row of n."""
+
+    def __init__(self, fields: list[GaussianField]) -> None:
+        n = {f._phase.size for f in fields}
+        if len(n) != 1:
+            raise ValueError("Gaussian fields evaluated together need as many features each")
+        self._n = n.pop()
+        self._kx = np.concatenate([f._kx for f in fields])
+        self._ky = np.concatenate([f._ky for f in fields])
+        self._phase = np.concatenate([f._phase for f in fields])
+        self._amp = np.array([f._amp for f in fields])
+
+    def __call__(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """(N, number of fields): each field's values at the N points (x, y)."""
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        arg = x[:, None] * self._kx + y[:, None] * self._ky + self._phase
+        cos = np.cos(arg).reshape(x.size, self._amp.size, self._n)
+        return self._amp * np.add.reduce(cos, axis=-1)
+
+
 # ----------------------------------------------------------------------------- soil field
 def soil_at(soil: SoilConfig, model: SoilFieldModel, z: float) -> SoilConfig:
     """The nominal soil at packing z (sigma units): friction angle shifted, the moduli and
@@ -207,14 +233,27 @@ class Terrain:
         self._und = GaussianField(model.undulation_length_m, rng)
         self._rough = GaussianField(model.roughness_length_m, rng)
 
-    def height(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
-        m = self.model
-        return m.undulation_rms_m * self._und(x, y) + m.roughness_rms_m * self._rough(x, y)
+    @property
+    def fields(self) -> list[GaussianField]:
+        """(undulation, roughness), for GaussianFields."""
+        return [self._und, self._rough]
 
-    def plane(self, xw: np.ndarray, yw: np.ndarray) -> tuple[float, float, float, float, float]:
+    def height(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
+        return self.combine(self._und(x, y), self._rough(x, y))
+
+    def combine(self, undulation: np.ndarray, roughness: np.ndarray) -> np.ndarray:
+        """The height from the two fields' values."""
+        m = self.model
+        return m.undulation_rms_m * undulation + m.roughness_rms_m * roughness
+
+    def plane(
+        self, xw: np.ndarray, yw: np.ndarray, h: np.ndarray | None = None
+    ) -> tuple[float, float, float, float, float]:
         """Least-squares plane through the surface under the wheels (the chassis rests on
-        them): (height at their centroid, dh/dx, dh/dy, centroid x, centroid y)."""
-        h = self.height(xw, yw)
+        them): (height at their centroid, dh/dx, dh/dy, centroid x, centroid y); `h`: the
+        heights there, when the caller has them."""
+        if h is None:
+            h = self.height(xw, yw)
         # np.mean's sum (np.add.reduce) divided by the count, without its Python wrapper
         n = len(xw)
         xc, yc = float(np.add.reduce(xw)) / n, float(np.add.reduce(yw)) / n
@@ -234,14 +273,32 @@ class Backlash:
     def __init__(self, width_rad: float, start: np.ndarray) -> None:
         self.half = 0.5 * float(width_rad)
         self._start = np.asarray(start, dtype=float)  # in [-1, 1]: where in the play it sits
-        self.out: np.ndarray | None = None
+        self.last: list[float] | None = None  # the output, one float per gear
+
+    @property
+    def out(self) -> np.ndarray | None:
+        return None if self.last is None else np.array(self.last)
+
+    def follow(self, x: list[float]) -> list[float]:
+        """The play operator on plain floats (4 gears, 8 calls per SYNC: numpy's per-call cost
+        was most of it). Each output is what ndarray.clip(x - w/2, x + w/2) made of it:
+        max(out, lo) then min(that, hi) as its loop takes them (NaN kept, the bound on a
+        tie, signed zeros included). Returns a new list (the last one is never changed)."""
+        half = self.half
+        prev = self.last
+        if prev is None:
+            prev = [xi + d for xi, d in zip(x, (half * self._start).tolist(), strict=True)]
+        out = []
+        for xi, o in zip(x, prev, strict=True):
+            lo, hi = xi - half, xi + half
+            if not (o != o or o > lo):
+                o = lo
+            out.append(o if (o != o or o < hi) else hi)
+        self.last = out
+        return out
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        if self.out is None:
-            self.out = x + self.half * self._start
-        # ndarray.clip: what np.clip calls, without its dispatch layer (twice per substep)
-        self.out = self.out.clip(x - self.half, x + self.half)
-        return self.out
+        return np.array(self.follow(np.asarray(x, dtype=float).tolist()))
 
 
 # ----------------------------------------------------------------------------- camera
@@ -312,7 +369,10 @@ class FieldRig:
         self.table = PackedForceTable.build(cfg.sim_soil, f.soil_field, self.wheel, g)
         self.force_model = FieldForceModel(self.table)
         self.terrain = Terrain(f.terrain, stream(seed, TAG_TERRAIN))
+        # what contact() evaluates under the wheels every SYNC: packing, undulation, roughness
+        self._under_wheels = GaussianFields([self.packing, *self.terrain.fields])
         self.steering_offset_rad, steer_start, drive_start = draw_wheel_errors(f.wheels, seed)
+        self._offset_list = self.steering_offset_rad.tolist()
         self.steer_play = Backlash(math.radians(f.wheels.steering_backlash_deg), steer_start)
         self.drive_play = Backlash(math.radians(f.wheels.drive_backlash_deg), drive_start)
         self._offsets = kinematics.wheel_offsets_body(cfg.rover.geometry)
@@ -333,7 +393,8 @@ class FieldRig:
         travel (for the dig-in) by the last period dt."""
         x, y, yaw = plant.pose()
         xw, yw = self.wheel_positions(x, y, yaw)
-        z = self.packing(xw, yw)
+        fields = self._under_wheels(xw, yw)
+        z = fields[:, 0]
         if self._dig0 is None:
             # The static ruts: sinkage at the wheels' loads at rest, in the local soil.
             loads = plant.normal_loads_n()
@@ -350,7 +411,7 @@ class FieldRig:
             else np.zeros(4)
         )
         self.force_model.set_wheels(z, dig)
-        self.plane = self.terrain.plane(xw, yw)
+        self.plane = self.terrain.plane(xw, yw, self.terrain.combine(fields[:, 1], fields[:, 2]))
         plant.set_surface_gradient(self.plane[1], self.plane[2])
 
     def drivetrain(
@@ -360,11 +421,18 @@ class FieldRig:
         what the wheels do: steering through its play plus the zero offset; a wheel turns
         at its motor's rate while its gear is engaged (its play taken up) and stands while
         the motor moves inside the play (at the start, at every reversal)."""
-        delta = self.steer_play(steering_rad) + self.steering_offset_rad
-        prev = self.drive_play.out  # Backlash replaces its output array, never changes it
-        out = self.drive_play(wheel_angle_rad)
-        engaged = np.zeros(4, dtype=bool) if prev is None else out != prev
-        return delta, np.where(engaged, wheel_rate_rad_s, 0.0)
+        # On plain floats (4 per substep): the same + and the same choices as the array
+        # expressions (steered + offset; the rate where the gear's output moved, else 0.0).
+        steered = self.steer_play.follow(steering_rad.tolist())
+        delta = np.array([a + b for a, b in zip(steered, self._offset_list, strict=True)])
+        prev = self.drive_play.last  # follow() makes a new list, never changes this one
+        out = self.drive_play.follow(wheel_angle_rad.tolist())
+        if prev is None:
+            return delta, np.zeros(4)
+        rates = wheel_rate_rad_s.tolist()
+        return delta, np.array(
+            [r if o != p else 0.0 for r, o, p in zip(rates, out, prev, strict=True)]
+        )
 
     def attitude(self, plant, dt: float) -> tuple[float, float]:
         """(roll, pitch) [rad] an accelerometer-based inclinometer reads: the direction of
@@ -376,12 +444,14 @@ class FieldRig:
         gx = -math.cos(ts) * hx / math.sqrt(1 + hx * hx)
         gy = -(math.sin(ts) + math.cos(ts) * hy) / math.sqrt(1 + hy * hy)
         v = plant.body_velocity_world()
-        a = np.zeros(2) if self._v_prev is None else (v - self._v_prev) / dt
+        # the acceleration as Python floats (IEEE doubles like numpy's scalars, read once)
+        a0, a1 = (0.0, 0.0) if self._v_prev is None else ((v - self._v_prev) / dt).tolist()
         self._v_prev = v
         _, _, yaw = plant.pose()
         c, s = math.cos(yaw), math.sin(yaw)
-        fx = c * (a[0] / self.g - gx) + s * (a[1] / self.g - gy)
-        fy = -s * (a[0] / self.g - gx) + c * (a[1] / self.g - gy)
+        g = self.g
+        fx = c * (a0 / g - gx) + s * (a1 / g - gy)
+        fy = -s * (a0 / g - gx) + c * (a1 / g - gy)
         clip = lambda v: min(max(v, -1.0), 1.0)  # noqa: E731
         return math.asin(clip(fy)), math.asin(clip(fx))
 

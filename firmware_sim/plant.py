@@ -53,9 +53,6 @@ _LIFT_OFF_SHARE = 0.02
 # Largest change of a wheel's slip ratio and slip angle [rad] one Newton iterate may make.
 _INV_DSLIP = 1 / 0.25
 _INV_DBETA = 1 / 0.25
-# Rows of G stacked for the 12-state Jacobian: (gx; gx) and (gy; gy).
-_ROWS_XX = np.array([0, 1, 2, 3, 0, 1, 2, 3])
-_ROWS_YY = _ROWS_XX + 4
 
 
 def _solve3(a: tuple, b: tuple) -> tuple[float, float, float]:
@@ -187,8 +184,9 @@ class RoverPlant:
         self._g8 = g8
         self._g8t = g8.T
         self._gx, self._gy = g8[:4], g8[4:]
-        self._gxx, self._gyy = g8[_ROWS_XX], g8[_ROWS_YY]
-        self._gxxyy = np.stack((self._gxx, self._gyy))
+        # G's rows stacked for the 12-state Jacobian, (gx; gx) and (gy; gy): the same floats
+        # in one array (not two row gathers and a stack)
+        self._gxxyy = np.array(gx + gx + gy + gy).reshape(2, 8, 3)
 
     def _rw_changed(self) -> None:
         self._jac: np.ndarray | None = None  # inputs changed: the Jacobian must be rebuilt
@@ -243,8 +241,10 @@ class RoverPlant:
         floor = self._lift_floor
         # What the force model is asked about (never a near-zero load) and the factor taking
         # a lifting wheel's force smoothly to zero; stacked for the 12-state evaluation.
-        self._loads3 = np.array([max(v, floor) for v in loads] * 3)
-        self._lift3 = np.array([min(v / floor, 1.0) for v in loads] * 3)
+        both = np.array(
+            [max(v, floor) for v in loads] * 3 + [min(v / floor, 1.0) for v in loads] * 3
+        )
+        self._loads3, self._lift3 = both[:12], both[12:]
         return loads  # as floats: an array only when asked for (normal_loads_n)
 
     def _wheel_forces(
@@ -393,9 +393,14 @@ class RoverPlant:
             raise ValueError(f"plant step dt: must be finite and >= 0 (got {dt})")
         delta = np.asarray(steering_rad, dtype=float)
         rate = np.asarray(wheel_rate_rad_s, dtype=float)
-        for name, arr in (("steering_rad", delta), ("wheel_rate_rad_s", rate)):
-            if arr.shape != (4,) or not all(map(math.isfinite, arr.tolist())):
-                raise ValueError(f"plant step {name}: must be 4 finite values (got {arr!r})")
+        if (
+            delta.shape != (4,)
+            or rate.shape != (4,)
+            or not all(map(math.isfinite, delta.tolist() + rate.tolist()))
+        ):  # one test of both in the common case; the message names the culprit
+            for name, arr in (("steering_rad", delta), ("wheel_rate_rad_s", rate)):
+                if arr.shape != (4,) or not all(map(math.isfinite, arr.tolist())):
+                    raise ValueError(f"plant step {name}: must be 4 finite values (got {arr!r})")
         self._set_inputs(delta.copy(), self._radius * rate)
         if dt == 0:
             return

@@ -34,6 +34,8 @@ DEFAULT_N_BETA = 41
 # load_range_n for others (the range only changes resolution, not the model).
 DEFAULT_LOAD_RANGE_N = (2.0, 120.0)
 _HALF_PI = np.pi / 2
+# Up to this many loads outside_load_range tests them as Python floats (the plant's 4 or 12).
+_FEW_LOADS = 64
 
 
 class RegularGrid:
@@ -95,6 +97,15 @@ def outside_load_range(
 ) -> None:
     """The table conventions of the module docstring, in place on interpolated (fx, fy,
     sinkage, torque) rows: loads outside [lo, hi] and the odd symmetry of fy in beta."""
+    if load.size <= _FEW_LOADS:
+        # The plant's wheel states nearly always lie inside [lo, hi]: there the scale is
+        # load / load = 1.0 exactly and x * 1.0, x / 1.0 are x, so only fy's sign is left.
+        # The sum is NaN if any load is (a NaN takes the general path, as before).
+        loads = load.ravel().tolist()
+        total = sum(loads)
+        if total == total and lo <= min(loads) and max(loads) <= hi:
+            out[1] *= np.sign(slip_angle)
+            return
     scale = np.maximum(load, 0.0) / np.minimum(np.maximum(load, lo), hi)
     out *= scale
     out[2] /= np.maximum(scale, 1.0)  # sinkage held above the range, scaled below it
