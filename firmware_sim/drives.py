@@ -673,11 +673,12 @@ class MotorNodes:
             s_follow = [drv.state is enabled for drv in steer_nodes]
             flags = self.motors.step(dt, follow, ramp_down, s_follow)
             w = self.motors.w.tolist()
+            # the flags are Python bools already (comparisons in the motor model)
             for drv, reached, saturated, rate in zip(
                 drive_nodes, flags.drive_reached, flags.drive_saturated, w, strict=True
             ):
-                drv.target_reached = bool(reached)
-                drv.internal_limit = bool(saturated)
+                drv.target_reached = reached
+                drv.internal_limit = saturated
                 # below 1e-9 rad/s: the last ramp step under a soil torque leaves a
                 # float residue (1e-16) that never reaches exactly 0
                 if drv.state in stopping and abs(rate) < 1e-9:
@@ -685,8 +686,8 @@ class MotorNodes:
             for drv, reached, limited in zip(
                 steer_nodes, flags.steer_reached, flags.steer_limited, strict=True
             ):
-                drv.target_reached = bool(reached)
-                drv.internal_limit = bool(limited)
+                drv.target_reached = reached
+                drv.internal_limit = limited
                 if drv.state in stopping:  # the steering holds its angle at once
                     self._stopped(drv)
 

@@ -178,8 +178,11 @@ class MotorModel:
             saturated.append(sat)
             s_reached.append(abs(tgt - delta) <= s_rate * h)
             s_limited.append(s_follow[i] and (t_delta < lo or t_delta > hi))
-        self.w, self.theta, self.torque = np.array(w_all), np.array(th_all), np.array(tq_all)
-        self.delta, self.delta_rate = np.array(d_all), np.array(dr_all)
+        # The new motion state, one array (rows: one call, not five); each attribute a row of
+        # it, replaced every step like the separate arrays were
+        self.w, self.theta, self.torque, self.delta, self.delta_rate = np.array(
+            (w_all, th_all, tq_all, d_all, dr_all)
+        )
         return StepFlags(reached, saturated, s_reached, s_limited)
 
     def power_off(self, wheel: int) -> None:
