@@ -19,6 +19,7 @@ low-speed treatment are in docs/simulator.md, section "Plant"; the short version
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -53,6 +54,7 @@ _LIFT_OFF_SHARE = 0.02
 # Largest change of a wheel's slip ratio and slip angle [rad] one Newton iterate may make.
 _INV_DSLIP = 1 / 0.25
 _INV_DBETA = 1 / 0.25
+_le = operator.le
 
 
 def _solve3(a: tuple, b: tuple) -> tuple[float, float, float]:
@@ -129,6 +131,11 @@ class RoverPlant:
         self._tol = self._params.newton_tolerance
         self._max_it = self._params.newton_max_iterations
         self._lift_floor = _LIFT_OFF_SHARE * self._nz / 4
+        # The scalar operands of the wheel-force expressions as arrays of the 12 states' length
+        # (the first 4 for 4 states): the same float64 values, without numpy converting a
+        # Python scalar at every call (a third of a 12-element ufunc call's cost).
+        c12 = np.array([[self._eps] * 12, [1.0] * 12, [-1.0] * 12, [0.0] * 12])
+        self._consts = {12: tuple(c12), 4: tuple(c12[:, :4])}  # eps, 1, -1, 0
         self._mass_diag = np.array([self._m, self._m, self._iz])
 
         r = kinematics.wheel_offsets_body(g)
@@ -256,23 +263,23 @@ class RoverPlant:
         n = vx.shape[0]
         full = n == 12
         rw = self._rw3 if full else self._rw3[:n]
-        eps = self._eps
         # The wheel model describes a wheel rolling forwards. A wheel whose dominant speed
         # (the denominator of eq 12) is negative is the same wheel turned by 180 deg:
         # evaluate it mirrored (both slips are invariant) and turn its forces back.
         # The slips are those of kinematics.slip_ratio / slip_angle (eps = this plant's
         # low-speed scale), fused with the mirror sign for speed; a test checks the identity.
         absrw = self._absrw3 if full else self._absrw3[:n]
+        eps_, one, minus_one, zero = self._consts[n]
         absvx = np.abs(vx)
         absden = np.maximum(absrw, absvx)
-        sign = np.where(np.where(absrw >= absvx, rw, vx) < 0, -1.0, 1.0)
-        s = np.minimum(np.maximum((rw - vx) / (sign * np.maximum(absden, eps)), -1.0), 1.0)
-        beta = np.arctan(sign * vy / np.maximum(absvx, eps))
+        sign = np.where(np.where(absrw >= absvx, rw, vx) < zero, minus_one, one)
+        s = np.minimum(np.maximum((rw - vx) / (sign * np.maximum(absden, eps_)), minus_one), one)
+        beta = np.arctan(sign * vy / np.maximum(absvx, eps_))
         out = self._model(self._loads3 if full else self._loads3[:n], s, beta)
         # Below eps of travel speed the model's rolling resistance would flip with the travel
         # direction (a Coulomb step): ramp it, so that at rest with still wheels it vanishes.
         lift = self._lift3 if full else self._lift3[:n]
-        ramp = sign * np.minimum(absden / eps, 1.0) * lift
+        ramp = sign * np.minimum(absden / eps_, one) * lift
         fx = ramp * out[0]
         fy = -sign * lift * out[1]
         return fx, fy, out[2], ramp * out[3]
@@ -305,7 +312,7 @@ class RoverPlant:
                 f = np.concatenate((fx, fy)).reshape(2, 3, 4).transpose(1, 0, 2)
                 f0 = f[0]
                 dfxy = (f[1:] - f0) / h  # d(fx, fy)/dvx and d(fx, fy)/dvy per wheel
-                self._dfx, self._dfy = dfxy  # (2, 4) each, C-contiguous
+                self._dfxy = dfxy  # d/dvx and d/dvy, (2, 4) each, C-contiguous
                 # Jacobian of the generalised wheel force: sum G_i^T K_i G_i. The two terms
                 # of K G (dfx gxx + dfy gyy) as one product and one two-term sum (a + b).
                 kg = np.add.reduce(dfxy.reshape(2, 8, 1) * self._gxxyy, axis=0)
@@ -350,8 +357,8 @@ class RoverPlant:
                 for vxi, vyi, dvyi in zip(vxl, vyl, dvyl, strict=True)
             ]
             if not any(cross):
-                scl = scale.tolist()
-                if all(abs(d) <= tol * si for d, si in zip(dvl, scl + scl, strict=True)):
+                tols = [tol * si for si in scale.tolist()]
+                if all(map(_le, map(abs, dvl), tols + tols)):  # |dv_i| <= tol scale_i, all
                     q = q + step
                     break  # converged (the common case: one iterate)
                 vxa = np.maximum(np.abs(vx), eps)
@@ -367,7 +374,7 @@ class RoverPlant:
             q = q + step
         self._iterations = it
         # Wheel forces at the accepted twist, linearised about the last iterate (lazily).
-        self._f_lin = (f0, self._dfx, self._dfy, step)
+        self._f_lin = (f0, self._dfxy, step)
         self._g8_used = g8
         q_eff = q_w + self._jac @ step
         if it > 1:
@@ -459,7 +466,7 @@ class RoverPlant:
         """(4, 2) soil force on each wheel in its steered frame [N]: along the heading, left."""
         if self._f_lin is None:
             return np.zeros((4, 2))
-        f0, dfx, dfy, step = self._f_lin
+        f0, (dfx, dfy), step = self._f_lin
         step8 = self._g8_used @ step
         return (f0 + dfx * step8[:4] + dfy * step8[4:]).T.copy()
 
