@@ -950,7 +950,9 @@ class MotorNodes:
             if drive:
                 return lambda: round(float(m.w[i]) * cpr)
             return lambda: round(float(m.delta_rate[i]) * cpr)
-        if index == cia402.TORQUE_ACTUAL and drive:
+        if index == cia402.TORQUE_ACTUAL:
+            if not drive:
+                return lambda: 0  # steering torque: not modelled (_live's 0)
             g, rated = u.gear_ratio, u.rated_torque_mnm
             return lambda: min(
                 32767, max(-32768, round(float(m.torque[i]) * 1000.0 / g / rated * 1000.0))

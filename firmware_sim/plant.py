@@ -136,6 +136,7 @@ class RoverPlant:
         # Python scalar at every call (a third of a 12-element ufunc call's cost).
         c12 = np.array([[self._eps] * 12, [1.0] * 12, [-1.0] * 12, [0.0] * 12])
         self._consts = {12: tuple(c12), 4: tuple(c12[:, :4])}  # eps, 1, -1, 0
+        self._fd_rel4 = np.full(4, _FD_REL)
         self._mass_diag = np.array([self._m, self._m, self._iz])
 
         r = kinematics.wheel_offsets_body(g)
@@ -200,7 +201,7 @@ class RoverPlant:
         rw = self._rw
         self._rw3 = np.concatenate((rw, rw, rw))
         self._absrw3 = absrw3 = np.abs(self._rw3)
-        self._rw_scale = np.maximum(absrw3[:4], self._eps)  # |rw|: the first 4 of |rw3|
+        self._rw_scale = np.maximum(absrw3[:4], self._consts[4][0])  # |rw|, at least eps
 
     def set_surface_gradient(self, dh_dx: float, dh_dy: float) -> None:
         """The field profile's undulating bed: the plane the wheels rest on rises by dh_dx
@@ -304,7 +305,7 @@ class RoverPlant:
             scale = np.maximum(np.abs(vx), self._rw_scale)
             if self._jac is None or it > 1:
                 # Fresh Jacobian: forces at q and at q + h along each wheel's vx and vy.
-                h = _FD_REL * scale
+                h = self._fd_rel4 * scale
                 fx, fy, sink, torque = self._wheel_forces(
                     np.concatenate((vx, vx + h, vx)), np.concatenate((vy, vy, vy + h))
                 )
