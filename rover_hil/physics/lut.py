@@ -69,28 +69,49 @@ class RegularGrid:
         self._strides = np.array([math.prod(shape[k + 1 :]) for k in range(d)])
         corners = np.array(list(itertools.product((0, 1), repeat=d)))
         self._offsets = corners @ self._strides  # in the order of the weights' corners
+        # Rows of the (2 d, N) weight factors (1 - frac; frac) that make each corner's
+        # weight: [axis k, corner] -> the row of its side on axis k
+        self._factor_rows = corners.T * d + np.arange(d)[:, None]
         self._sqrt = sqrt_axes
-        self._n_corners = 2**d
+        self._d = d
+        self._by_n: dict[int, tuple[np.ndarray, ...]] = {}
+
+    def _constants(self, n: int) -> tuple[np.ndarray, ...]:
+        """The per-axis constants and 1.0 at the full (d, n) shape, for small batches: a
+        ufunc on equal shapes skips the broadcasting iterator (~0.6 us a call on 12 states)."""
+        k = self._by_n.get(n)
+        if k is None:
+            shape = (self._d, n)
+            k = tuple(
+                np.ascontiguousarray(np.broadcast_to(a, shape))
+                for a in (self._clip_lo, self._clip_hi, self._origin, self._inv_step)
+            ) + (np.ascontiguousarray(np.broadcast_to(self._max_cell, shape)), np.ones(shape))
+            if n <= _FEW_LOADS:
+                self._by_n[n] = k
+        return k
 
     def __call__(self, c: np.ndarray) -> np.ndarray:
         """Interpolated values, shape (q, N), at the N points c (d, N), which are overwritten."""
-        np.maximum(c, self._clip_lo, out=c)
+        lo, hi, origin, inv_step, max_cell, one = self._constants(c.shape[1])
+        np.maximum(c, lo, out=c)
         root = c[self._sqrt]  # a view (a basic slice): rooted in place
         np.sqrt(root, out=root)
-        np.minimum(c, self._clip_hi, out=c)
-        c -= self._origin
-        c *= self._inv_step
-        idx = np.minimum(c.astype(np.intp), self._max_cell)
-        # Weights (1 - frac, frac) per axis, their products over the axes in axis order.
+        np.minimum(c, hi, out=c)
+        c -= origin
+        c *= inv_step
+        idx = np.minimum(c.astype(np.intp), max_cell)
+        # Weights (1 - frac, frac) per axis, their products over the axes in axis order:
+        # each corner's d factors gathered in one take, then multiplied axis after axis.
         t = np.empty((2, *c.shape))
         frac = np.subtract(c, idx, out=t[1])
-        np.subtract(1.0, frac, out=t[0])
-        wgt = t[:, 0]
-        for k in range(1, c.shape[0]):
-            wgt = wgt[..., None, :] * t[:, k]  # (2, ..., 2, N)
+        np.subtract(one, frac, out=t[0])
+        factors = t.reshape(2 * self._d, -1).take(self._factor_rows, axis=0)  # (d, 2^d, N)
+        wgt = factors[0]
+        for k in range(1, self._d):
+            wgt = wgt * factors[k]  # a new array: factors[0] is a view of the gather
         # ndarray.dot for the integer strides product: the same integers, 0.3 us less than @
         corner = self._flat.take(self._strides.dot(idx)[:, None] + self._offsets, axis=0)
-        return np.einsum("cn,ncq->qn", wgt.reshape(self._n_corners, -1), corner)
+        return np.einsum("cn,ncq->qn", wgt, corner)
 
 
 def outside_load_range(
