@@ -126,12 +126,22 @@ class MotorModel:
             else:
                 w_cmd = 0.0
             speeding_up = abs(w_cmd) > abs(w) and w_cmd * w >= 0
-            ramp = accel if speeding_up else decel
-            ramp = min(qs_decel if rd else ramp, amax)
+            ramp = qs_decel if rd else (accel if speeding_up else decel)
+            if amax < ramp:  # min(ramp, amax)
+                ramp = amax
             gain = 1.0 if rd else v_gain
             delta, delta_rate = d_all[i], dr_all[i]
-            tgt = min(max(t_delta, lo), hi) if s_follow[i] else delta
-            s_rate = min(s_rate_max, steer_rate_max)
+            if s_follow[i]:  # min(max(t_delta, lo), hi)
+                tgt = t_delta
+                if lo > tgt:
+                    tgt = lo
+                if hi < tgt:
+                    tgt = hi
+            else:
+                tgt = delta
+            s_rate = s_rate_max
+            if steer_rate_max < s_rate:  # min(s_rate_max, steer_rate_max)
+                s_rate = steer_rate_max
             s_lo, s_hi = -s_rate * h, s_rate * h
             sat = False
             ramp_lo, ramp_hi = -ramp * h, ramp * h
