@@ -85,7 +85,7 @@ class RegularGrid:
             k = tuple(
                 np.ascontiguousarray(np.broadcast_to(a, shape))
                 for a in (self._clip_lo, self._clip_hi, self._origin, self._inv_step)
-            ) + (np.ascontiguousarray(np.broadcast_to(self._max_cell, shape)), np.ones(shape))
+            ) + (np.full(shape, self._max_cell, dtype=float), np.ones(shape))
             if n <= _FEW_LOADS:
                 self._by_n[n] = k
         return k
@@ -99,11 +99,14 @@ class RegularGrid:
         np.minimum(c, hi, out=c)
         c -= origin
         c *= inv_step
-        idx = np.minimum(c.astype(np.intp), max_cell)
+        # The cell, as floats first: c >= 0 here, so trunc is what astype(intp) does, and
+        # c - cell is then a float subtraction (an int operand would be cast in a buffer)
+        cell = np.minimum(np.trunc(c), max_cell)
+        idx = cell.astype(np.intp)
         # Weights (1 - frac, frac) per axis, their products over the axes in axis order:
         # each corner's d factors gathered in one take, then multiplied axis after axis.
         t = np.empty((2, *c.shape))
-        frac = np.subtract(c, idx, out=t[1])
+        frac = np.subtract(c, cell, out=t[1])
         np.subtract(one, frac, out=t[0])
         factors = t.reshape(2 * self._d, -1).take(self._factor_rows, axis=0)  # (d, 2^d, N)
         wgt = factors[0]
