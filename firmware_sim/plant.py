@@ -315,8 +315,10 @@ class RoverPlant:
                 dfxy = (f[1:] - f0) / h  # d(fx, fy)/dvx and d(fx, fy)/dvy per wheel
                 self._dfxy = dfxy  # d/dvx and d/dvy, (2, 4) each, C-contiguous
                 # Jacobian of the generalised wheel force: sum G_i^T K_i G_i. The two terms
-                # of K G (dfx gxx + dfy gyy) as one product and one two-term sum (a + b).
-                kg = np.add.reduce(dfxy.reshape(2, 8, 1) * self._gxxyy, axis=0)
+                # of K G (dfx gxx + dfy gyy) as one product and one two-term sum a + b (what
+                # add.reduce over the two made of them, without a reduction's iterator).
+                terms = dfxy.reshape(2, 8, 1) * self._gxxyy
+                kg = terms[0] + terms[1]
                 self._jac = g8t @ kg
                 self._jac_list = self._jac.tolist()
             else:
