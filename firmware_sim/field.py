@@ -90,14 +90,24 @@ class GaussianFields:
         self._ky = np.concatenate([f._ky for f in fields])
         self._phase = np.concatenate([f._phase for f in fields])
         self._amp = np.array([f._amp for f in fields])
+        self._by_n: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def __call__(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """(N, number of fields): each field's values at the N points (x, y)."""
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
-        arg = x[:, None] * self._kx + y[:, None] * self._ky + self._phase
-        cos = np.cos(arg).reshape(x.size, self._amp.size, self._n)
-        return self._amp * np.add.reduce(cos, axis=-1)
+        n = x.size
+        # the phases and amplitudes repeated for the N points (cached for the same N): the
+        # sums and products on equal shapes skip numpy's broadcasting iterator
+        full = self._by_n.get(n)
+        if full is None:
+            full = np.tile(self._phase, (n, 1)), np.tile(self._amp, (n, 1))
+            if n <= 16:
+                self._by_n[n] = full
+        phase, amp = full
+        arg = x[:, None] * self._kx + y[:, None] * self._ky + phase
+        cos = np.cos(arg).reshape(n, self._amp.size, self._n)
+        return amp * np.add.reduce(cos, axis=-1)
 
 
 # ----------------------------------------------------------------------------- soil field
