@@ -69,6 +69,21 @@ def test_gaussian_field_gradient_is_its_derivative_and_seeds_repeat() -> None:
         field.GaussianField(0.0, field.stream(0, 7))
 
 
+def test_gaussian_fields_together_are_each_fields_own_values_bit_for_bit() -> None:
+    """contact() evaluates the packing and the terrain's two fields in one pass."""
+    fields = [field.GaussianField(L, field.stream(s, 7)) for s, L in ((1, 0.3), (2, 0.05))]
+    fields.append(field.GaussianField(2.0, field.stream(3, 9)))
+    together = field.GaussianFields(fields)
+    rng = np.random.default_rng(8)
+    for n in (1, 4, 4, 9, 40):
+        x, y = rng.uniform(-30, 30, n), rng.uniform(-30, 30, n)
+        got = together(x, y)
+        for i, f in enumerate(fields):
+            assert np.ascontiguousarray(got[:, i]).tobytes() == f(x, y).tobytes()
+    with pytest.raises(ValueError, match="as many features"):
+        field.GaussianFields([fields[0], field.GaussianField(1.0, field.stream(0, 7), n=8)])
+
+
 # ----------------------------------------------------------------------------- soil field
 def test_soil_at_moves_each_parameter_by_its_configured_amount() -> None:
     m = F.soil_field
@@ -190,6 +205,20 @@ def test_backlash_holds_until_the_play_is_taken_up_then_follows() -> None:
     back = b(np.array([0.0]))[0]  # reversing: held for the whole play, then dragged
     assert back == pytest.approx(0.3 * w)
     assert b(np.array([-0.5 * w]))[0] == pytest.approx(0.0)
+
+
+def test_backlash_on_floats_is_ndarray_clip_bit_for_bit() -> None:
+    """Backlash.follow writes ndarray.clip(out, x - w/2, x + w/2) out on floats: the same
+    output on ties, signed zeros, NaN and infinities."""
+    special = [0.0, -0.0, 1.0, -1.0, 0.25, -0.25, math.inf, -math.inf, math.nan, 1e-300]
+    rng = np.random.default_rng(2)
+    for half in (0.25, 0.0):
+        x = np.array(special * len(special) + rng.normal(0, 1, 200).tolist())
+        held = np.array([s for s in special for _ in special] + rng.normal(0, 1, 200).tolist())
+        b = field.Backlash(2 * half, np.zeros(x.size))
+        b.last = held.tolist()
+        want = held.clip(x - half, x + half)
+        assert np.array(b.follow(x.tolist())).tobytes() == want.tobytes()
 
 
 def test_wheel_and_camera_errors_have_their_configured_spread_and_repeat_per_seed() -> None:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rover_hil import config, lut_cache
-from rover_hil.physics.lut import WheelForceTable
+from rover_hil.physics.lut import WheelForceTable, outside_load_range
 from rover_hil.physics.terramechanics import wheel_forces
 
 CFG = config.load()
@@ -58,6 +58,24 @@ def test_outside_load_range_is_continuous(table: WheelForceTable) -> None:
     at_hi = table.evaluate(hi, 0.4, 0.2)
     assert table.evaluate(2 * hi, 0.4, 0.2).sinkage_m == pytest.approx(at_hi.sinkage_m)
     assert table.evaluate(2 * hi, 0.4, 0.2).fx == pytest.approx(2 * at_hi.fx)
+
+
+def test_outside_load_range_on_few_loads_is_the_general_path_bit_for_bit() -> None:
+    """The plant's 12 states take a shortcut when every load is inside [lo, hi]; loads
+    outside it, NaN or infinite, take the general path. Either way the rows equal, bit for
+    bit, those of the same loads in a batch too long for the shortcut."""
+    rng = np.random.default_rng(4)
+    lo, hi = 2.0, 120.0
+    cases = [rng.uniform(lo, hi, 12), np.full(12, lo), np.full(12, hi), rng.uniform(0, 200, 12)]
+    cases += [np.where(np.arange(12) == 5, v, 30.0) for v in (np.nan, np.inf, -1.0, 0.0)]
+    for load in cases:
+        out = rng.normal(0, 50, (4, 12))
+        beta = rng.normal(0, 0.3, 12)
+        few, many = out.copy(), np.tile(out, 8)
+        with np.errstate(invalid="ignore"):  # an infinite load: inf / inf in the sinkage
+            outside_load_range(few, load, beta, lo, hi)
+            outside_load_range(many, np.tile(load, 8), np.tile(beta, 8), lo, hi)
+        assert few.tobytes() == np.ascontiguousarray(many[:, :12]).tobytes(), load
 
 
 def test_broadcasting_shapes(table: WheelForceTable) -> None:
