@@ -122,7 +122,7 @@ def outside_load_range(
 ) -> None:
     """The table conventions of the module docstring, in place on interpolated (fx, fy,
     sinkage, torque) rows: loads outside [lo, hi] and the odd symmetry of fy in beta."""
-    if load.size <= _FEW_LOADS:
+    if 0 < load.size <= _FEW_LOADS:
         # The plant's wheel states nearly always lie inside [lo, hi]: there the scale is
         # load / load = 1.0 exactly and x * 1.0, x / 1.0 are x, so only fy's sign is left.
         # The sum is NaN if any load is (a NaN takes the general path, as before).
