@@ -55,6 +55,8 @@ _LIFT_OFF_SHARE = 0.02
 _INV_DSLIP = 1 / 0.25
 _INV_DBETA = 1 / 0.25
 _le = operator.le
+# v8's elements in the 12-state layout: (vx, vx, vx) then (vy, vy, vy)
+_STATES24 = np.array([0, 1, 2, 3] * 3 + [4, 5, 6, 7] * 3)
 
 
 def _solve3(a: tuple, b: tuple) -> tuple[float, float, float]:
@@ -241,17 +243,21 @@ class RoverPlant:
         front = (self._lr - self._h * fx / self._nz) / self._axle_base
         left = (self._dR - self._h * fy / self._nz) / self._track
         # A share outside [0, 1] is a wheel pair lifting off (tipping): clamp, carry nothing.
-        front = min(max(front, 0.0), 1.0)
-        left = min(max(left, 0.0), 1.0)
+        # (Each "b if b > a else a" / "b if b < a else a" below is max(a, b) / min(a, b) as
+        # Python's builtins choose, NaN included, without the calls: 4 substeps per SYNC.)
+        front = 0.0 if 0.0 > front else front
+        front = 1.0 if 1.0 < front else front
+        left = 0.0 if 0.0 > left else left
+        left = 1.0 if 1.0 < left else left
         rear, right = 1.0 - front, 1.0 - left
         nz = self._nz
         loads = [nz * front * left, nz * rear * left, nz * rear * right, nz * front * right]
         floor = self._lift_floor
         # What the force model is asked about (never a near-zero load) and the factor taking
         # a lifting wheel's force smoothly to zero; stacked for the 12-state evaluation.
-        both = np.array(
-            [max(v, floor) for v in loads] * 3 + [min(v / floor, 1.0) for v in loads] * 3
-        )
+        asked = [floor if floor > v else v for v in loads]
+        lift = [1.0 if 1.0 < r else r for r in [v / floor for v in loads]]
+        both = np.array(asked * 3 + lift * 3)
         self._loads3, self._lift3 = both[:12], both[12:]
         return loads  # as floats: an array only when asked for (normal_loads_n)
 
@@ -306,9 +312,11 @@ class RoverPlant:
             if self._jac is None or it > 1:
                 # Fresh Jacobian: forces at q and at q + h along each wheel's vx and vy.
                 h = self._fd_rel4 * scale
-                fx, fy, sink, torque = self._wheel_forces(
-                    np.concatenate((vx, vx + h, vx)), np.concatenate((vy, vy, vy + h))
-                )
+                # (vx, vx + h, vx; vy, vy, vy + h): one gather of v8 and two in-place adds
+                v24 = v8.take(_STATES24)
+                v24[4:8] += h
+                v24[20:24] += h
+                fx, fy, sink, torque = self._wheel_forces(v24[:12], v24[12:])
                 # [variant, component, wheel]: both differences in one subtract and divide
                 f = np.concatenate((fx, fy)).reshape(2, 3, 4).transpose(1, 0, 2)
                 f0 = f[0]
