@@ -34,11 +34,11 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-if TYPE_CHECKING:  # annotations only: the render process loads none of the config's modules
-    from firmware_sim.camera_worker import RendererProcess
+from rover_hil.sections import Camera
+from rover_hil.sim_sections import SimCamera
+
+if TYPE_CHECKING:
     from firmware_sim.field import CameraErrors
-    from rover_hil.sections import Camera
-    from rover_hil.sim_sections import SimCamera
 
 # ----------------------------------------------------------------------------- sand texture
 _CACHE_TILES = 64  # ~16 MiB of 512^2 uint8 tiles plus their noise; enough for a 640x480 view
@@ -431,9 +431,6 @@ class CameraSim:
     Call step() after every plant step with the simulated time and the state; it renders each
     frame whose mid-exposure time fell in the elapsed interval (pose extrapolated linearly to
     that instant from the given state) and hands (image, timestamp_s, seq) to every sink.
-    step() is submit() then deliver(): with a `worker` (firmware_sim.camera_worker) the
-    frames submitted render in that process while the caller goes on, and deliver() waits
-    for them. `start_pose` (x, y, yaw): the sand made first, before any frame.
     """
 
     def __init__(
@@ -443,44 +440,17 @@ class CameraSim:
         sinks: list[FrameSink] | None = None,
         errors: CameraErrors | None = None,
         conditions: Callable[[float, float], tuple[float, float]] | None = None,
-        *,
-        worker: RendererProcess | None = None,
-        start_pose: tuple[float, float, float] | None = None,
     ) -> None:
-        self.worker = worker
-        self.renderer: CameraRenderer | None = None
-        if worker is None:
-            self.renderer = CameraRenderer(camera, sim, errors, conditions)
-            if start_pose is not None:
-                self.renderer.render_clean(*start_pose)
-        else:
-            worker.configure(camera, sim, errors, start_pose)
-        # The field camera's conditions at a frame's pose, asked here for the worker (the
-        # renderer in this process asks them itself, at the same pose).
-        self._conditions = conditions if errors is not None else None
+        self.renderer = CameraRenderer(camera, sim, errors, conditions)
         self.period_s = 1.0 / camera.fps
         self.sinks: list[FrameSink] = list(sinks or [])
         self.seq = 0
         self.low_texture = False
         self._next_k = 0  # index of the next frame time k * period
-        self._due: list[tuple[np.ndarray | None, float, int]] = []  # submitted, not delivered
 
     def set_low_texture(self, active: bool) -> None:
         """The low-texture fault: the view turns to a smooth, nearly featureless crust."""
         self.low_texture = active
-
-    def ready(self) -> None:
-        """Wait for the worker's first sand (nothing to wait for in this process)."""
-        if self.worker is not None:
-            self.worker.ready()
-
-    def close(self) -> None:
-        """Stop the renderer's threads, or end its process."""
-        if self.worker is not None:
-            self.worker.close()
-        else:
-            assert self.renderer is not None
-            self.renderer.close()
 
     def step(
         self,
@@ -496,20 +466,7 @@ class CameraSim:
 
         The pose arguments are render()'s, velocities in the slope frame here (step turns
         them into render's body frame per frame): alike signatures, two frames of reference."""
-        self.submit(t_s, x_m, y_m, yaw_rad, vx_m_s, vy_m_s, yaw_rate_rad_s)
-        return self.deliver()
-
-    def submit(
-        self,
-        t_s: float,
-        x_m: float,
-        y_m: float,
-        yaw_rad: float,
-        vx_m_s: float = 0.0,
-        vy_m_s: float = 0.0,
-        yaw_rate_rad_s: float = 0.0,
-    ) -> None:
-        """Start rendering the frames due up to time t_s (step()'s arguments)."""
+        out = []
         while self._next_k * self.period_s <= t_s + 1e-12:  # 1e-12: float slack on exact ticks
             tf = self._next_k * self.period_s
             dt = tf - t_s
@@ -518,28 +475,12 @@ class CameraSim:
             c, s = math.cos(yaw), math.sin(yaw)
             vbx, vby = c * vx_m_s + s * vy_m_s, -s * vx_m_s + c * vy_m_s
             self.seq += 1
-            img = None
-            if self.worker is None:
-                assert self.renderer is not None
-                img = self.renderer.render(x, y, yaw, vbx, vby, self.seq, self.low_texture)
-                self.renderer.prefetch_noise(self.seq + 1)
-            else:
-                cond = self._conditions(x, y) if self._conditions is not None else (1.0, 0.0)
-                self.worker.submit(self.seq, (x, y, yaw, vbx, vby), self.low_texture, cond)
-            self._due.append((img, tf, self.seq))
-            self._next_k += 1
-
-    def deliver(self) -> list[tuple[np.ndarray, float, int]]:
-        """The frames submitted so far, in order, handed to every sink and returned."""
-        out = []
-        due, self._due = self._due, []
-        for img, tf, seq in due:
-            if img is None:
-                assert self.worker is not None
-                img = self.worker.take()
+            img = self.renderer.render(x, y, yaw, vbx, vby, self.seq, self.low_texture)
+            self.renderer.prefetch_noise(self.seq + 1)
             for sink in self.sinks:
-                sink(img, tf, seq)
-            out.append((img, tf, seq))
+                sink(img, tf, self.seq)
+            out.append((img, tf, self.seq))
+            self._next_k += 1
         return out
 
 

@@ -89,14 +89,6 @@ class SimRig:
         # simulated time too. None: real time.
         on_cycle: Any = None,
     ) -> None:
-        # The camera's render process first: its start-up (an interpreter, numpy, OpenCV)
-        # runs on the other core while this one builds the rest. Should the rest raise, the
-        # process ends when this object is collected (RendererProcess's finalizer).
-        self._camera_worker = None
-        if camera_sinks:
-            from firmware_sim.camera_worker import RendererProcess
-
-            self._camera_worker = RendererProcess()
         self.cfg = cfg
         self.slope_rad = slope_rad
         self.period_s = 1.0 / cfg.control.loops.sensor_hz
@@ -137,32 +129,27 @@ class SimRig:
         self.camera = None
         if sinks:  # firmware_sim.camera brings OpenCV: imported only for a camera
             from firmware_sim.camera import CameraSim
-
-            # The sand under the start pose (and, in the background, around it) is made
-            # now: made on the first SYNC, its rendering would stall that SYNC.
-            st = self.plant.state
-            field = self.field
+        if sinks and self.field is not None:
             self.camera = CameraSim(
                 cfg.sensors.camera,
                 cfg.sim.camera,
                 sinks,
-                errors=field.camera if field is not None else None,
-                conditions=field.camera_conditions if field is not None else None,
-                worker=self._camera_worker,
-                start_pose=(st.x_m, st.y_m, st.yaw_rad),
+                errors=self.field.camera,
+                conditions=self.field.camera_conditions,
             )
-        # Lockstep: a SYNC's frames are taken from the render process when the SYNC is
-        # answered (below), so that their render overlaps the drives' TPDOs; in real time
-        # at once, as they are rendered.
-        self._frames_at_cycle_done = on_cycle is not None
+        elif sinks:
+            self.camera = CameraSim(cfg.sensors.camera, cfg.sim.camera, sinks)
+        if self.camera is not None:
+            # Make the sand under the start pose (and, in the background, around it) now:
+            # made on the first SYNC, its rendering would stall that SYNC.
+            st = self.plant.state
+            self.camera.renderer.render_clean(st.x_m, st.y_m, st.yaw_rad)
         if on_cycle is not None:
             # Lockstep: once a SYNC is answered, the bridge learns what it may wait for (the
             # frames and serial bytes written so far) instead of guessing how long it takes.
             links = (("gyro", self.gyro_link), ("inclinometer", self.incl_link))
 
             def cycle_done(sync: int, frames: int) -> None:
-                if self.camera is not None:
-                    self.camera.deliver()  # the bridge may wait for this SYNC's frames
                 on_cycle(sync, frames, {name: ln.bytes_written for name, ln in links})
 
             self.drives.on_cycle_done = cycle_done
@@ -183,11 +170,6 @@ class SimRig:
         return self.incl_link.bridge_end
 
     def start(self) -> None:
-        if self.camera is not None and not self._frames_at_cycle_done:
-            # Real time: the render process's first sand before the first SYNC, which must
-            # not wait for it. Lockstep waits at the first frame instead: meanwhile the
-            # bridge brings the drives up.
-            self.camera.ready()
         self.drives.start()
 
     def stop(self) -> None:
@@ -195,7 +177,7 @@ class SimRig:
         self.gyro_link.close()
         self.incl_link.close()
         if self.camera is not None:
-            self.camera.close()  # its render process
+            self.camera.renderer.close()  # its tile prefetch and noise threads
 
     # ------------------------------------------------------------------ lockstep
     def _on_sync(self) -> None:
@@ -222,19 +204,15 @@ class SimRig:
         self.t_s = t_end
         self.sync_count += 1
         st = plant.state
-        if self.camera is not None:
-            # First, as soon as the pose is known: the frames render (in their process) while
-            # this thread writes the serial samples and answers the SYNC.
-            vx, vy = self.plant.body_velocity_world()
-            self.camera.submit(t_end, st.x_m, st.y_m, st.yaw_rad, vx, vy, st.yaw_rate_rad_s)
         if field is None:
             roll, pitch = roll_pitch_on_slope(self.slope_rad, st.yaw_rad)
         else:
             roll, pitch = field.attitude(self.plant, dt)
         self.gyro_link.write(self.gyro.frame(t_end, st.yaw_rate_rad_s))
         self.incl_link.write(self.inclinometer.frame(t_end, roll, pitch))
-        if self.camera is not None and not self._frames_at_cycle_done:
-            self.camera.deliver()
+        if self.camera is not None:
+            vx, vy = self.plant.body_velocity_world()
+            self.camera.step(t_end, st.x_m, st.y_m, st.yaw_rad, vx, vy, st.yaw_rate_rad_s)
         self._update_truth(st)
 
     def _update_truth(self, st: PlantState | None = None) -> None:
