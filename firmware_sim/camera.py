@@ -447,6 +447,28 @@ class CameraSim:
         self.seq = 0
         self.low_texture = False
         self._next_k = 0  # index of the next frame time k * period
+        self._warming: threading.Thread | None = None
+
+    def warm_up(self, x_m: float, y_m: float, yaw_rad: float) -> None:
+        """Make the sand under this pose (the start's) in a thread, now: the first frame
+        waits for it. Its tiles are noise draws and filters that release the GIL, so they
+        overlap the rest of the simulator's and the bridge's start-up; made on the first
+        SYNC, they would stall that SYNC, and made here inline, the start-up."""
+        self._warming = threading.Thread(
+            target=self.renderer.render_clean, args=(x_m, y_m, yaw_rad), name="camera-warm-up"
+        )
+        self._warming.start()
+
+    def wait_warmed_up(self) -> None:
+        """Until warm_up()'s sand is made (at once if none is being made)."""
+        if self._warming is not None:
+            self._warming.join()
+            self._warming = None
+
+    def close(self) -> None:
+        """Stop the renderer's threads (the warm-up first: it queues tile prefetches)."""
+        self.wait_warmed_up()
+        self.renderer.close()
 
     def set_low_texture(self, active: bool) -> None:
         """The low-texture fault: the view turns to a smooth, nearly featureless crust."""
@@ -467,6 +489,7 @@ class CameraSim:
         The pose arguments are render()'s, velocities in the slope frame here (step turns
         them into render's body frame per frame): alike signatures, two frames of reference."""
         out = []
+        self.wait_warmed_up()
         while self._next_k * self.period_s <= t_s + 1e-12:  # 1e-12: float slack on exact ticks
             tf = self._next_k * self.period_s
             dt = tf - t_s

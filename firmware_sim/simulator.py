@@ -109,21 +109,6 @@ class SimRig:
         self.plant = RoverPlant(
             rover, slope_rad, force_model, step_s=cfg.sim.plant.step_s, params=cfg.sim.plant
         )
-        self.drives = MotorNodes(bus, cfg, EDS_PATH, sync_clock=on_cycle is not None)
-        self.drives.on_sync = self._on_sync
-        self.gyro = gyro_cls(cfg, np.random.default_rng(self.rng.integers(1 << 63)))
-        self.inclinometer = incl_cls(cfg, np.random.default_rng(self.rng.integers(1 << 63)))
-        self.mocap = MotionCapture(cfg.sim.mocap, seed) if cfg.sim.mocap is not None else None
-        quantum = cfg.sim.sensors.serial_pace_quantum_s
-        self.gyro_link, self.incl_link = (
-            SerialLink(
-                mode=serial_mode, baud=port.baud, pace=pace_serial, name=name, quantum_s=quantum
-            )
-            for name, port in (
-                ("gyro", cfg.sensors.gyro),
-                ("inclinometer", cfg.sensors.inclinometer),
-            )
-        )
         # Frames are rendered only when someone looks: a run without VO skips the cost.
         sinks = list(camera_sinks)
         self.camera = None
@@ -140,10 +125,26 @@ class SimRig:
         elif sinks:
             self.camera = CameraSim(cfg.sensors.camera, cfg.sim.camera, sinks)
         if self.camera is not None:
-            # Make the sand under the start pose (and, in the background, around it) now:
-            # made on the first SYNC, its rendering would stall that SYNC.
+            # The sand under the start pose (and, in the background, around it), from now on,
+            # beside the drives' construction and the bridge's start-up.
             st = self.plant.state
-            self.camera.renderer.render_clean(st.x_m, st.y_m, st.yaw_rad)
+            self.camera.warm_up(st.x_m, st.y_m, st.yaw_rad)
+        self.drives = MotorNodes(bus, cfg, EDS_PATH, sync_clock=on_cycle is not None)
+        self.drives.on_sync = self._on_sync
+        self.gyro = gyro_cls(cfg, np.random.default_rng(self.rng.integers(1 << 63)))
+        self.inclinometer = incl_cls(cfg, np.random.default_rng(self.rng.integers(1 << 63)))
+        self.mocap = MotionCapture(cfg.sim.mocap, seed) if cfg.sim.mocap is not None else None
+        quantum = cfg.sim.sensors.serial_pace_quantum_s
+        self.gyro_link, self.incl_link = (
+            SerialLink(
+                mode=serial_mode, baud=port.baud, pace=pace_serial, name=name, quantum_s=quantum
+            )
+            for name, port in (
+                ("gyro", cfg.sensors.gyro),
+                ("inclinometer", cfg.sensors.inclinometer),
+            )
+        )
+        self._lockstep = on_cycle is not None
         if on_cycle is not None:
             # Lockstep: once a SYNC is answered, the bridge learns what it may wait for (the
             # frames and serial bytes written so far) instead of guessing how long it takes.
@@ -170,6 +171,10 @@ class SimRig:
         return self.incl_link.bridge_end
 
     def start(self) -> None:
+        if self.camera is not None and not self._lockstep:
+            # Real time: no SYNC may wait for the start's sand. Lockstep: the first frame
+            # waits for it, while the bridge brings the drives up.
+            self.camera.wait_warmed_up()
         self.drives.start()
 
     def stop(self) -> None:
@@ -177,7 +182,7 @@ class SimRig:
         self.gyro_link.close()
         self.incl_link.close()
         if self.camera is not None:
-            self.camera.renderer.close()  # its tile prefetch and noise threads
+            self.camera.close()  # its warm-up, tile prefetch and noise threads
 
     # ------------------------------------------------------------------ lockstep
     def _on_sync(self) -> None:

@@ -154,3 +154,25 @@ def test_camera_sim_frame_times_and_sinks(cfg) -> None:  # type: ignore[no-untyp
     cam.set_low_texture(True)
     img2, _, _ = cam.step(t + 0.05, x, 0.0, 0.0)[0]
     assert img2.std() < 2 * cfg.sim.camera.noise_dn + 1
+
+
+def test_camera_sim_warm_up_in_a_thread_gives_the_same_frames(cfg) -> None:  # type: ignore[no-untyped-def]
+    """The start's sand made in a thread (SimRig's start-up) changes no frame: the first
+    step waits for it, and a camera closed while it runs closes cleanly."""
+    args = (cfg.sensors.camera, cfg.sim.camera)
+    plain, warmed = CameraSim(*args), CameraSim(*args)
+    warmed.warm_up(0.01, -0.02, 0.3)
+    assert warmed._warming is not None
+    for i in range(1, 40):
+        t = i * 0.02
+        a = plain.step(t, 0.05 * t, 0.0, 0.3, 0.05)
+        b = warmed.step(t, 0.05 * t, 0.0, 0.3, 0.05)
+        assert warmed._warming is None  # joined by the first step
+        assert [(ts, s) for _, ts, s in a] == [(ts, s) for _, ts, s in b]
+        assert all(np.array_equal(x[0], y[0]) for x, y in zip(a, b, strict=True))
+    plain.close()
+    warmed.close()
+    early = CameraSim(*args)
+    early.warm_up(0.0, 0.0, 0.0)
+    early.close()  # waits for the warm-up, then stops the threads it started
+    assert early._warming is None
