@@ -19,6 +19,7 @@ low-speed treatment are in docs/simulator.md, section "Plant"; the short version
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -53,9 +54,9 @@ _LIFT_OFF_SHARE = 0.02
 # Largest change of a wheel's slip ratio and slip angle [rad] one Newton iterate may make.
 _INV_DSLIP = 1 / 0.25
 _INV_DBETA = 1 / 0.25
-# Rows of G stacked for the 12-state Jacobian: (gx; gx) and (gy; gy).
-_ROWS_XX = np.array([0, 1, 2, 3, 0, 1, 2, 3])
-_ROWS_YY = _ROWS_XX + 4
+_le = operator.le
+# v8's elements in the 12-state layout: (vx, vx, vx) then (vy, vy, vy)
+_STATES24 = np.array([0, 1, 2, 3] * 3 + [4, 5, 6, 7] * 3)
 
 
 def _solve3(a: tuple, b: tuple) -> tuple[float, float, float]:
@@ -132,6 +133,12 @@ class RoverPlant:
         self._tol = self._params.newton_tolerance
         self._max_it = self._params.newton_max_iterations
         self._lift_floor = _LIFT_OFF_SHARE * self._nz / 4
+        # The scalar operands of the wheel-force expressions as arrays of the 12 states' length
+        # (the first 4 for 4 states): the same float64 values, without numpy converting a
+        # Python scalar at every call (a third of a 12-element ufunc call's cost).
+        c12 = np.array([[self._eps] * 12, [1.0] * 12, [-1.0] * 12, [0.0] * 12])
+        self._consts = {12: tuple(c12), 4: tuple(c12[:, :4])}  # eps, 1, -1, 0
+        self._fd_rel4 = np.full(4, _FD_REL)
         self._mass_diag = np.array([self._m, self._m, self._iz])
 
         r = kinematics.wheel_offsets_body(g)
@@ -187,15 +194,16 @@ class RoverPlant:
         self._g8 = g8
         self._g8t = g8.T
         self._gx, self._gy = g8[:4], g8[4:]
-        self._gxx, self._gyy = g8[_ROWS_XX], g8[_ROWS_YY]
-        self._gxxyy = np.stack((self._gxx, self._gyy))
+        # G's rows stacked for the 12-state Jacobian, (gx; gx) and (gy; gy): the same floats
+        # in one array (not two row gathers and a stack)
+        self._gxxyy = np.array(gx + gx + gy + gy).reshape(2, 8, 3)
 
     def _rw_changed(self) -> None:
         self._jac: np.ndarray | None = None  # inputs changed: the Jacobian must be rebuilt
         rw = self._rw
         self._rw3 = np.concatenate((rw, rw, rw))
         self._absrw3 = absrw3 = np.abs(self._rw3)
-        self._rw_scale = np.maximum(absrw3[:4], self._eps)  # |rw|: the first 4 of |rw3|
+        self._rw_scale = np.maximum(absrw3[:4], self._consts[4][0])  # |rw|, at least eps
 
     def set_surface_gradient(self, dh_dx: float, dh_dy: float) -> None:
         """The field profile's undulating bed: the plane the wheels rest on rises by dh_dx
@@ -235,16 +243,22 @@ class RoverPlant:
         front = (self._lr - self._h * fx / self._nz) / self._axle_base
         left = (self._dR - self._h * fy / self._nz) / self._track
         # A share outside [0, 1] is a wheel pair lifting off (tipping): clamp, carry nothing.
-        front = min(max(front, 0.0), 1.0)
-        left = min(max(left, 0.0), 1.0)
+        # (Each "b if b > a else a" / "b if b < a else a" below is max(a, b) / min(a, b) as
+        # Python's builtins choose, NaN included, without the calls: 4 substeps per SYNC.)
+        front = 0.0 if 0.0 > front else front
+        front = 1.0 if 1.0 < front else front
+        left = 0.0 if 0.0 > left else left
+        left = 1.0 if 1.0 < left else left
         rear, right = 1.0 - front, 1.0 - left
         nz = self._nz
         loads = [nz * front * left, nz * rear * left, nz * rear * right, nz * front * right]
         floor = self._lift_floor
         # What the force model is asked about (never a near-zero load) and the factor taking
         # a lifting wheel's force smoothly to zero; stacked for the 12-state evaluation.
-        self._loads3 = np.array([max(v, floor) for v in loads] * 3)
-        self._lift3 = np.array([min(v / floor, 1.0) for v in loads] * 3)
+        asked = [floor if floor > v else v for v in loads]
+        lift = [1.0 if 1.0 < r else r for r in [v / floor for v in loads]]
+        both = np.array(asked * 3 + lift * 3)
+        self._loads3, self._lift3 = both[:12], both[12:]
         return loads  # as floats: an array only when asked for (normal_loads_n)
 
     def _wheel_forces(
@@ -256,23 +270,23 @@ class RoverPlant:
         n = vx.shape[0]
         full = n == 12
         rw = self._rw3 if full else self._rw3[:n]
-        eps = self._eps
         # The wheel model describes a wheel rolling forwards. A wheel whose dominant speed
         # (the denominator of eq 12) is negative is the same wheel turned by 180 deg:
         # evaluate it mirrored (both slips are invariant) and turn its forces back.
         # The slips are those of kinematics.slip_ratio / slip_angle (eps = this plant's
         # low-speed scale), fused with the mirror sign for speed; a test checks the identity.
         absrw = self._absrw3 if full else self._absrw3[:n]
+        eps_, one, minus_one, zero = self._consts[n]
         absvx = np.abs(vx)
         absden = np.maximum(absrw, absvx)
-        sign = np.where(np.where(absrw >= absvx, rw, vx) < 0, -1.0, 1.0)
-        s = np.minimum(np.maximum((rw - vx) / (sign * np.maximum(absden, eps)), -1.0), 1.0)
-        beta = np.arctan(sign * vy / np.maximum(absvx, eps))
+        sign = np.where(np.where(absrw >= absvx, rw, vx) < zero, minus_one, one)
+        s = np.minimum(np.maximum((rw - vx) / (sign * np.maximum(absden, eps_)), minus_one), one)
+        beta = np.arctan(sign * vy / np.maximum(absvx, eps_))
         out = self._model(self._loads3 if full else self._loads3[:n], s, beta)
         # Below eps of travel speed the model's rolling resistance would flip with the travel
         # direction (a Coulomb step): ramp it, so that at rest with still wheels it vanishes.
         lift = self._lift3 if full else self._lift3[:n]
-        ramp = sign * np.minimum(absden / eps, 1.0) * lift
+        ramp = sign * np.minimum(absden / eps_, one) * lift
         fx = ramp * out[0]
         fy = -sign * lift * out[1]
         return fx, fy, out[2], ramp * out[3]
@@ -297,18 +311,22 @@ class RoverPlant:
             scale = np.maximum(np.abs(vx), self._rw_scale)
             if self._jac is None or it > 1:
                 # Fresh Jacobian: forces at q and at q + h along each wheel's vx and vy.
-                h = _FD_REL * scale
-                fx, fy, sink, torque = self._wheel_forces(
-                    np.concatenate((vx, vx + h, vx)), np.concatenate((vy, vy, vy + h))
-                )
+                h = self._fd_rel4 * scale
+                # (vx, vx + h, vx; vy, vy, vy + h): one gather of v8 and two in-place adds
+                v24 = v8.take(_STATES24)
+                v24[4:8] += h
+                v24[20:24] += h
+                fx, fy, sink, torque = self._wheel_forces(v24[:12], v24[12:])
                 # [variant, component, wheel]: both differences in one subtract and divide
                 f = np.concatenate((fx, fy)).reshape(2, 3, 4).transpose(1, 0, 2)
                 f0 = f[0]
                 dfxy = (f[1:] - f0) / h  # d(fx, fy)/dvx and d(fx, fy)/dvy per wheel
-                self._dfx, self._dfy = dfxy  # (2, 4) each, C-contiguous
+                self._dfxy = dfxy  # d/dvx and d/dvy, (2, 4) each, C-contiguous
                 # Jacobian of the generalised wheel force: sum G_i^T K_i G_i. The two terms
-                # of K G (dfx gxx + dfy gyy) as one product and one two-term sum (a + b).
-                kg = np.add.reduce(dfxy.reshape(2, 8, 1) * self._gxxyy, axis=0)
+                # of K G (dfx gxx + dfy gyy) as one product and one two-term sum a + b (what
+                # add.reduce over the two made of them, without a reduction's iterator).
+                terms = dfxy.reshape(2, 8, 1) * self._gxxyy
+                kg = terms[0] + terms[1]
                 self._jac = g8t @ kg
                 self._jac_list = self._jac.tolist()
             else:
@@ -350,8 +368,8 @@ class RoverPlant:
                 for vxi, vyi, dvyi in zip(vxl, vyl, dvyl, strict=True)
             ]
             if not any(cross):
-                scl = scale.tolist()
-                if all(abs(d) <= tol * si for d, si in zip(dvl, scl + scl, strict=True)):
+                tols = [tol * si for si in scale.tolist()]
+                if all(map(_le, map(abs, dvl), tols + tols)):  # |dv_i| <= tol scale_i, all
                     q = q + step
                     break  # converged (the common case: one iterate)
                 vxa = np.maximum(np.abs(vx), eps)
@@ -367,7 +385,7 @@ class RoverPlant:
             q = q + step
         self._iterations = it
         # Wheel forces at the accepted twist, linearised about the last iterate (lazily).
-        self._f_lin = (f0, self._dfx, self._dfy, step)
+        self._f_lin = (f0, self._dfxy, step)
         self._g8_used = g8
         q_eff = q_w + self._jac @ step
         if it > 1:
@@ -393,9 +411,14 @@ class RoverPlant:
             raise ValueError(f"plant step dt: must be finite and >= 0 (got {dt})")
         delta = np.asarray(steering_rad, dtype=float)
         rate = np.asarray(wheel_rate_rad_s, dtype=float)
-        for name, arr in (("steering_rad", delta), ("wheel_rate_rad_s", rate)):
-            if arr.shape != (4,) or not all(map(math.isfinite, arr.tolist())):
-                raise ValueError(f"plant step {name}: must be 4 finite values (got {arr!r})")
+        if (
+            delta.shape != (4,)
+            or rate.shape != (4,)
+            or not all(map(math.isfinite, delta.tolist() + rate.tolist()))
+        ):  # one test of both in the common case; the message names the culprit
+            for name, arr in (("steering_rad", delta), ("wheel_rate_rad_s", rate)):
+                if arr.shape != (4,) or not all(map(math.isfinite, arr.tolist())):
+                    raise ValueError(f"plant step {name}: must be 4 finite values (got {arr!r})")
         self._set_inputs(delta.copy(), self._radius * rate)
         if dt == 0:
             return
@@ -454,7 +477,7 @@ class RoverPlant:
         """(4, 2) soil force on each wheel in its steered frame [N]: along the heading, left."""
         if self._f_lin is None:
             return np.zeros((4, 2))
-        f0, dfx, dfy, step = self._f_lin
+        f0, (dfx, dfy), step = self._f_lin
         step8 = self._g8_used @ step
         return (f0 + dfx * step8[:4] + dfy * step8[4:]).T.copy()
 
