@@ -28,7 +28,7 @@ def _profile(tmp_path: Path) -> Path:
     profile = tmp_path / "local.yaml"
     profile.write_text(
         f"interface: localbus\nchannel: {tmp_path / 'can'}\nbitrate: 1000000\n"
-        f"sim_link_dir: {tmp_path / 'link'}\n"
+        f"sim_link_dir: {tmp_path / 'link'}\nheartbeat_timeout_ms: 1000\n"  # as local.yaml
     )
     return profile
 

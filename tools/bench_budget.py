@@ -130,7 +130,7 @@ def far_end_process(tmp: Path) -> Iterator[tuple[Path, subprocess.Popen]]:
     profile = tmp / "local-bus.yaml"
     profile.write_text(
         f"interface: localbus\nchannel: {tmp / 'can'}\nbitrate: 1000000\n"
-        f"sim_link_dir: {tmp / 'link'}\n"
+        f"sim_link_dir: {tmp / 'link'}\nheartbeat_timeout_ms: 1000\n"  # as local.yaml
     )
     child = subprocess.Popen(
         [str(Path(sys.executable).parent / "firmware-sim"), "--bus", str(profile)],
