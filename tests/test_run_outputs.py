@@ -25,7 +25,9 @@ from rover_hil.telemetry.rundir import create_run_dir
 
 ROOT = Path(__file__).resolve().parent.parent
 CLI = str(ROOT / ".venv" / "bin" / "rover-hil")
-ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(ROOT)}
+# faulthandler: a child that dies of a signal (one SIGSEGV of an early-interrupted drive at
+# load 4-8, round 5, with nothing on stderr) leaves its threads' Python stacks in the failure.
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(ROOT), "PYTHONFAULTHANDLER": "1"}
 pytestmark = pytest.mark.timeout(600)
 
 
