@@ -165,8 +165,15 @@ def test_canopen_master_and_emulated_drives_through_it() -> None:
             assert all(n.hb_last is not None and n.nmt_state == 0x05 for n in mc.nodes.values())
             mc.nodes[3].remote.nmt.send_command(0x02)  # NMT stop node 3: no PDOs from it
             await asyncio.sleep(0.05)
-            mc.sync()
-            fb = await mc.wait_feedback(0.3)
+            # Node 3 is stale in every cycle; the others answer each SYNC, but a host pause
+            # can hold their answers past one wait (load 2-3 beside a VM boot: nodes 7 and 8
+            # late once), so a few cycles may pass until one shows all seven.
+            for _ in range(5):
+                mc.sync()
+                fb = await mc.wait_feedback(0.3)
+                assert 3 in fb.stale_nodes
+                if fb.stale_nodes == [3]:
+                    break
             assert fb.stale_nodes == [3] and drives.nmt_state(3) == "STOPPED"
         finally:
             await mc.close()
