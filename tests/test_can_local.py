@@ -16,6 +16,7 @@ from pathlib import Path
 
 import can
 import pytest
+import yaml
 
 from drivers.can_local import LocalBus
 from rover_hil.telemetry.reader import read_can_log
@@ -25,11 +26,11 @@ BIN = Path(sys.executable).parent
 
 
 def _profile(tmp_path: Path) -> Path:
+    """config/bus/local.yaml, with a channel and link directory of this test's own."""
+    settings = yaml.safe_load((ROOT / "config/bus/local.yaml").read_text())
+    settings.update(channel=str(tmp_path / "can"), sim_link_dir=str(tmp_path / "link"))
     profile = tmp_path / "local.yaml"
-    profile.write_text(
-        f"interface: localbus\nchannel: {tmp_path / 'can'}\nbitrate: 1000000\n"
-        f"sim_link_dir: {tmp_path / 'link'}\nheartbeat_timeout_ms: 1000\n"  # as local.yaml
-    )
+    profile.write_text(yaml.safe_dump(settings))
     return profile
 
 

@@ -40,6 +40,8 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 
+import yaml
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
 from bench_breakdown import _name_notifiers, run_loops  # noqa: E402
@@ -127,11 +129,11 @@ class _Switches:
 def far_end_process(tmp: Path) -> Iterator[tuple[Path, subprocess.Popen]]:
     """`firmware-sim` in a child process on a private `localbus` bus; yields the bus profile
     the bridge drives on and the child. Stopped with SIGINT (its clean stop) at the end."""
+    # config/bus/local.yaml, with a channel and link directory of this run's own
+    settings = yaml.safe_load((ROOT / "config/bus/local.yaml").read_text())
+    settings.update(channel=str(tmp / "can"), sim_link_dir=str(tmp / "link"))
     profile = tmp / "local-bus.yaml"
-    profile.write_text(
-        f"interface: localbus\nchannel: {tmp / 'can'}\nbitrate: 1000000\n"
-        f"sim_link_dir: {tmp / 'link'}\nheartbeat_timeout_ms: 1000\n"  # as local.yaml
-    )
+    profile.write_text(yaml.safe_dump(settings))
     child = subprocess.Popen(
         [str(Path(sys.executable).parent / "firmware-sim"), "--bus", str(profile)],
         cwd=ROOT,

@@ -40,6 +40,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 GOAL_RTF = {"with VO": 8.0, "no camera": 10.0}  # issue 19's goals
@@ -91,11 +93,6 @@ def wall_ms_per_rover_second(mcap_path: Path) -> list[float]:
         for (t0, w0), (t1, w1) in zip(points, points[1:], strict=False)
         if t1 - t0 >= 1.0 - 1e-9
     ]
-
-
-def _quantile(xs: list[float], q: float) -> float:
-    ys = sorted(xs)
-    return ys[min(len(ys) - 1, max(0, round(q * (len(ys) - 1))))]
 
 
 def main() -> int:
@@ -163,10 +160,10 @@ def main() -> int:
             continue
         goal_ms = 1000.0 / GOAL_RTF.get(name, GOAL_RTF["with VO"])
         at_goal = sum(p <= goal_ms for p in pace) / len(pace)
+        p10, p50, p90 = np.percentile(pace, [10, 50, 90], method="nearest")
         print(
             f"pace {name:25s}: wall ms per rover second over {len(pace)} s of {len(rs)} run(s): "
-            f"p10 {_quantile(pace, 0.1):6.1f}, p50 {_quantile(pace, 0.5):6.1f}, "
-            f"p90 {_quantile(pace, 0.9):6.1f}; goal {goal_ms:.0f} ms (start-up excluded), "
+            f"p10 {p10:6.1f}, p50 {p50:6.1f}, p90 {p90:6.1f}; goal {goal_ms:.0f} ms (start-up excluded), "
             f"met in {100 * at_goal:.0f} % of the seconds"
         )
     for name, a in a_runs.items():
