@@ -137,7 +137,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(argv: Sequence[str] | None) -> int:
-    parser = build_parser()
+    with early_signals.held():  # the commands' modules bring the C extensions
+        parser = build_parser()
     args = parser.parse_args(argv)
     args.overrides = [*args.overrides, *getattr(args, "sub_overrides", [])]
     logs.setup(args.log_level)

@@ -9,11 +9,18 @@ must finish what it started (a drive from the creation of its run directory on: 
 must be stopped and every file finalised) only records it; the drive hands what was
 recorded to its supervisor, which stops the run at the next sensor cycle. asyncio's own
 handlers take over while the loops run.
+
+Imports of C extensions (numpy, PyYAML's Cython parser, OpenCV, matplotlib's) run inside
+`held()`: a signal is raised when the import has finished, not inside it. An exception
+raised in the middle of an extension's initialisation can leave it half made, and a crash
+later (a Cython module whose init failed: cython/cython#1812); one drive interrupted 0.3 s
+into its start-up, beside a second test suite, died of SIGSEGV with nothing on stderr.
 """
 
 from __future__ import annotations
 
 import signal
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -81,3 +88,20 @@ def deferred() -> Iterator[None]:
         yield
     finally:
         _deferred = was
+
+
+@contextmanager
+def held() -> Iterator[None]:
+    """As deferred(), then a signal recorded meanwhile is raised (Interrupted) as the block
+    ends, unless an outer deferred() block keeps it for its owner. For imports, on the main
+    thread only (the one signals reach): elsewhere the block just runs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    was = _deferred
+    with deferred():
+        yield
+    if not was:
+        got = take()
+        if got:
+            raise Interrupted(got[-1])

@@ -170,10 +170,9 @@ def plot(path: Path, rover: RoverConfig, soil: SoilConfig, plan: FeedForwardPlan
     Fig. 5 diagram with the criteria lines FT = 0 and Fc = required and the three regions.
     The slip angle of each curve is its colour (one colour bar), not a label at its end:
     near s = 1 the curves bunch up and labels there overlap."""
-    import matplotlib
+    from rover_hil.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import BoundaryNorm
     from matplotlib.patches import Patch
@@ -255,6 +254,8 @@ def plot(path: Path, rover: RoverConfig, soil: SoilConfig, plan: FeedForwardPlan
 
 def plot_formats() -> dict[str, str]:
     """File types --plot can write (matplotlib's), by suffix."""
-    from matplotlib.backend_bases import FigureCanvasBase
+    from rover_hil import early_signals
 
+    with early_signals.held():  # matplotlib's C extensions
+        from matplotlib.backend_bases import FigureCanvasBase
     return FigureCanvasBase.get_supported_filetypes()

@@ -341,10 +341,9 @@ def make_plots(
     runs: list[RunData], labels: list[str], out: Path
 ) -> tuple[list[str], list[tuple[str, str]]]:
     """Write every plot the data allows; return (written names, [(skipped name, why)])."""
-    import matplotlib
+    from rover_hil.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     written: list[str] = []
     skipped: list[tuple[str, str]] = []

@@ -282,8 +282,11 @@ def _executor(args: argparse.Namespace, workers: int) -> runner.LocalPool | runn
         if args.shared_out is not None:
             raise UsageError("--shared-out works with --scheduler only")
         return runner.LocalPool(workers)
+    from rover_hil import early_signals
+
     try:
-        import dask.distributed  # noqa: F401
+        with early_signals.held():  # Dask brings C extensions (msgpack, psutil)
+            import dask.distributed  # noqa: F401
     except ImportError:
         raise UsageError(
             "--scheduler needs Dask: pip install 'rover-hil[cluster]' (dask[distributed])"

@@ -44,10 +44,9 @@ def _sort_key(v: str) -> tuple[int, Any]:
 
 def make_plots(sweep_dir: Path, out: Path) -> list[str]:
     """One PNG per figure and axis (besides mode and seed); the written file names."""
-    import matplotlib
+    from rover_hil.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     rows = [r for r in read_results(sweep_dir) if r.get("status") == "ok"]
     if not rows:
