@@ -26,9 +26,12 @@ def pytest_configure(config: pytest.Config) -> None:
 
 # The longest files first, longest first (pytest --durations, 2026-12-15): with `make test`'s
 # two processes (pytest-xdist, --dist loadfile --no-loadscope-reorder) the first two go to
-# different processes at once, so the VM job (minutes of emulation) overlaps the rest instead of ending
-# the run; each process takes the next file when it is almost done with its last, so what is
-# left at the end are short files that even out the two.
+# different processes at once, so the longest overlaps the rest instead of ending the run;
+# each process takes the next file when it is almost done with its last, so what is left at
+# the end are short files that even out the two. In `make test-full` the two VM files are
+# the first and the third: pytest-xdist hands out the first files in turn, so both go to
+# one process, one after the other (tools/vcan-vm runs one VM at a time on the machine:
+# otherwise the second process would wait idle for the lock).
 # Files not named here follow in collection order.
 LONG_FIRST = (
     "test_vcan_two_process.py",

@@ -161,6 +161,9 @@ VM = ROOT / "tools" / "vcan-vm"
 VM_JOB = ROOT / "tools" / "canopen_conformance_vm.sh"
 VM_SCALE = 10  # wall-clock allowances in the qemu TCG guest (Python 30-50x slower there)
 VM_TIMEOUT_S = 900
+# tools/vcan-vm runs one VM at a time on the machine: ours may first wait for another's,
+# which its own --timeout bounds (the two-process job's is longer than ours: its hang guard).
+VM_WAIT_S = 2 * 1800
 
 
 # make test-full: the same checks run on the virtual bus in make test (test_drives_conform),
@@ -168,7 +171,7 @@ VM_TIMEOUT_S = 900
 # (2-3 minutes of TCG emulation) is the slowest item of the fast suite.
 @pytest.mark.full
 @pytest.mark.vcan
-@pytest.mark.timeout(VM_TIMEOUT_S + 120)
+@pytest.mark.timeout(VM_WAIT_S + VM_TIMEOUT_S + 120)
 def test_conformance_on_socketcan_vcan0_in_the_vm(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -198,7 +201,7 @@ def test_conformance_on_socketcan_vcan0_in_the_vm(
         text=True,
         cwd=ROOT,
         env=env,
-        timeout=VM_TIMEOUT_S + 60,
+        timeout=VM_WAIT_S + VM_TIMEOUT_S + 60,
     )
 
     def tail(name: str) -> str:

@@ -5,7 +5,7 @@ SocketCAN vcan0 with pty serial lines; `rover-hil bench --bus vcan` and a short
 python-can's socketcan interface, the drive through the hardware builder exactly as on the
 rover, its camera a real V4L2 device of the guest kernel's vivid driver.
 
-One VM run per module, judged by the tests below. SKIPPED with the one-line reason of
+One VM run per module, judged by the tests below; in `make test-full` (and `make test-vcan`). SKIPPED with the one-line reason of
 `tools/vcan-vm --check` when the VM cannot boot here (pytest -ra lists it); the camera test
 skips, saying why, when vivid cannot be loaded.
 
@@ -47,7 +47,10 @@ HANG_GUARD_S = 1800
 JOB_WALL_S, JOB_NATIVE_CPU_S = 120.0, 25.0
 SYNC_ID = 0x080
 
-pytestmark = [pytest.mark.vcan, pytest.mark.timeout(HANG_GUARD_S + 3600)]
+# make test-full: minutes of TCG emulation beside the fast suite, which checks the same
+# hardware builder over the host's own bus (tests/test_can_local.py: firmware-sim as a
+# second process, ptys, the camera socket, VO).
+pytestmark = [pytest.mark.vcan, pytest.mark.full, pytest.mark.timeout(HANG_GUARD_S + 3600)]
 
 
 def _tail(path: Path, n: int = 15) -> str:

@@ -4,7 +4,7 @@ The development and CI kernels have no CAN, so tools/vcan-vm boots a stock Debia
 under qemu and runs the job there. These are the tests of the harness's own behaviour that
 need no VM (reasons, argument quoting); they always run. The harness's test in a booted VM
 (two processes exchanging frames on vcan0) is in tests/test_vcan_two_process.py, after the VM
-job in the same process, so that the two boots never overlap.
+job in the same process; tools/vcan-vm's lock keeps any two boots on the machine apart.
 """
 
 from __future__ import annotations
@@ -128,3 +128,49 @@ def test_optional_modules_are_resolved_with_their_dependencies_or_say_why(tmp_pa
 def test_cli_rejects_a_missing_command() -> None:
     r = _tool()
     assert r.returncode == 2 and "no command given" in r.stderr
+
+
+def test_a_second_vm_waits_for_the_first_and_says_so(tmp_path: Path, capsys) -> None:
+    """tools/vcan-vm runs one VM at a time on the machine: its lock, held by another process,
+    is waited for with one line naming that process, and taken once it is released."""
+    import threading
+    import time
+
+    mod = _load_vm_module()
+    lock = tmp_path / "vm.lock"
+    released = tmp_path / "released"
+    holder = subprocess.Popen(
+        [sys.executable, "-c",
+         "import fcntl, os, sys\n"
+         f"fd = os.open({str(lock)!r}, os.O_RDWR | os.O_CREAT)\n"
+         "fcntl.flock(fd, fcntl.LOCK_EX); os.pwrite(fd, b'%d\\n' % os.getpid(), 0)\n"
+         "print('held', flush=True); sys.stdin.readline()\n"
+         f"open({str(released)!r}, 'w').close()\n"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    got: list[bool] = []
+
+    def second() -> None:
+        with mod.one_vm_at_a_time(lock):
+            got.append(released.exists())  # only after the holder let go
+
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        t = threading.Thread(target=second, daemon=True)
+        t.start()
+        err = ""
+        deadline = time.monotonic() + 60
+        while "waiting" not in err and time.monotonic() < deadline and t.is_alive():
+            time.sleep(0.01)
+            err += capsys.readouterr().err
+        assert err == f"vcan-vm: waiting for another VM on this machine (pid {holder.pid}) to end\n"
+        assert got == []  # still waiting
+        holder.stdin.write("\n")  # let go
+        holder.stdin.flush()
+        t.join(timeout=60)
+        assert got == [True]
+    finally:
+        holder.kill()
+        holder.wait()
+    assert capsys.readouterr().err.startswith("vcan-vm: waited ")
+    assert lock.read_text() == f"{os.getpid()}\n"  # the lock now names this process
