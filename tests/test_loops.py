@@ -35,16 +35,21 @@ def test_lockstep_runs_loops_in_deadline_order_faster_first() -> None:
 def test_realtime_skips_missed_deadlines_instead_of_bursting() -> None:
     calls: list[int] = []
 
+    # The first cycle that runs blocks past two more deadlines of a 20 ms loop; the second
+    # ends the run. Not a fixed cycle index or run time: a loaded host starts the loop some
+    # deadlines late (a cycle 2 that never ran, in a suite beside another).
     async def slow(k: int, t: float) -> None:
         calls.append(k)
-        if k == 2:
-            await asyncio.sleep(0.055)  # blocks past two more deadlines of a 20 ms loop
+        if len(calls) == 1:
+            await asyncio.sleep(0.055)
+        else:
+            raise StopRun
 
     loop = Loop("sensor", 0.02, slow)
-    asyncio.run(RealtimeScheduler([loop]).run(max_time_s=0.2))
+    asyncio.run(RealtimeScheduler([loop]).run(max_time_s=60.0))  # a hang guard only
     assert loop.stats.overruns >= 2
     # The missed cycles were skipped, not run late one after another.
-    assert 3 not in calls or 4 not in calls
+    assert len(calls) == 2 and calls[1] >= calls[0] + 3, calls
     s = loop.stats.summary()
     assert s["period_ms"] == pytest.approx(20.0)
     assert s["lateness_ms"]["p50"] is not None and s["lateness_ms"]["p50"] >= 0.0
