@@ -71,10 +71,17 @@ def test_the_scheduler_sleeps_on_a_timerfd_with_the_real_clock_only(monkeypatch)
     async def step(k: int, t: float) -> None:
         pass
 
-    lp = loops.Loop("sensor", 0.01, step)
-    asyncio.run(loops.RealtimeScheduler([lp]).run(max_time_s=0.1))
+    ran: list[int] = []
+
+    async def five(k: int, t: float) -> None:  # five cycles, however late a loaded host wakes
+        ran.append(k)
+        if len(ran) > 5:
+            raise loops.StopRun
+
+    lp = loops.Loop("sensor", 0.01, five)
+    asyncio.run(loops.RealtimeScheduler([lp]).run(max_time_s=60.0))  # a hang guard only
     assert len(opened) == 1 and opened[0] is not None and opened[0].fd == -1  # closed after
-    assert lp.stats.cycles >= 5 and min(lp.stats.lateness_ms) >= 0.0
+    assert lp.stats.cycles == 5 and min(lp.stats.lateness_ms) >= 0.0
     opened.clear()
     now = [0.0]
 
