@@ -59,11 +59,13 @@ def test_a_past_deadline_returns_at_once_and_a_stale_expiry_is_not_a_wake() -> N
 
 def test_the_scheduler_sleeps_on_a_timerfd_with_the_real_clock_only(monkeypatch) -> None:
     opened: list[object] = []
+    periods: list[float | None] = []
     real_open = loops.open_timer
 
-    def counting_open():
-        t = real_open()
+    def counting_open(period_s=None):  # noqa: ANN001, ANN202
+        t = real_open(period_s)
         opened.append(t)
+        periods.append(period_s)
         return t
 
     monkeypatch.setattr(loops, "open_timer", counting_open)
@@ -74,6 +76,7 @@ def test_the_scheduler_sleeps_on_a_timerfd_with_the_real_clock_only(monkeypatch)
     lp = loops.Loop("sensor", 0.01, step)
     asyncio.run(loops.RealtimeScheduler([lp]).run(max_time_s=0.1))
     assert len(opened) == 1 and opened[0] is not None and opened[0].fd == -1  # closed after
+    assert periods == [0.01]  # periodic on the loop's period
     assert lp.stats.cycles >= 5 and min(lp.stats.lateness_ms) >= 0.0
     opened.clear()
     now = [0.0]
@@ -108,3 +111,61 @@ def test_the_timerfd_is_watched_once_across_sleeps_and_no_longer_after_close() -
 
     n_added, still_watched = asyncio.run(run())
     assert n_added == 1 and not still_watched
+
+
+def test_a_periodic_timer_is_armed_once_per_schedule_and_never_wakes_early() -> None:
+    period = 0.004
+    timer = open_timer(period)
+    assert timer is not None
+    arms: list[tuple[int, int, int]] = []
+    settime = timer._settime
+
+    def counting(sec: int, nsec: int, interval_ns: int) -> None:
+        arms.append((sec, nsec, interval_ns))
+        settime(sec, nsec, interval_ns)
+
+    timer._settime = counting  # type: ignore[method-assign]
+
+    async def run() -> list[float]:
+        early = []
+        for t0 in (time.monotonic() + 0.001, time.monotonic() + 0.1237):  # two schedules
+            for k in range(15):
+                deadline = t0 + k * period
+                await timer.sleep_until(deadline)
+                early.append(deadline - time.monotonic())
+        return early
+
+    try:
+        early = asyncio.run(asyncio.wait_for(run(), 5.0))
+    finally:
+        timer.close()
+    assert max(early) <= 0.0
+    assert [a[2] for a in arms] == [4_000_000, 4_000_000]  # once per schedule
+
+
+def test_a_periodic_timer_that_fires_with_nobody_asleep_stops_and_rearms() -> None:
+    period = 0.003
+    timer = open_timer(period)
+    assert timer is not None
+
+    async def run() -> tuple[bool, int, float]:
+        t0 = time.monotonic() + 0.002
+        await timer.sleep_until(t0)
+        # A step longer than two periods: the expiries at t0 + T and t0 + 2T find nobody.
+        time.sleep(2.5 * period)
+        await asyncio.sleep(0.001)  # the loop reads them (and stops the timer)
+        stopped = timer._next_ns is None
+        fired = []
+        loop = asyncio.get_running_loop()
+        loop.call_later(0.03, lambda: fired.append(time.monotonic()))
+        deadline = t0 + 20 * period
+        await timer.sleep_until(deadline)  # armed again, not ended by a stale expiry
+        late = time.monotonic() - deadline
+        await asyncio.sleep(0.04)
+        return stopped, len(fired), late
+
+    try:
+        stopped, n, late = asyncio.run(asyncio.wait_for(run(), 5.0))
+    finally:
+        timer.close()
+    assert stopped and n == 1 and late >= 0.0

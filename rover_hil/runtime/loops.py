@@ -149,7 +149,10 @@ class Deadlines:
         self.t0 = t0  # None: the first wait starts the schedule at once
         self.k = 0  # the next deadline's cycle index
         # A timerfd reads CLOCK_MONOTONIC: only for the real clock (tests inject their own).
-        self.timer: DeadlineTimer | None = open_timer() if clock is time.monotonic else None
+        # Periodic on the loop's period: it is armed once per schedule, not every cycle.
+        self.timer: DeadlineTimer | None = (
+            open_timer(self.period_s) if clock is time.monotonic else None
+        )
 
     def restart(self, t0: float | None = None) -> None:
         """A new schedule from `t0` (default: the next wait, at once). A pause between two

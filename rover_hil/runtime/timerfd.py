@@ -15,6 +15,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import os
+import sys
 
 CLOCK_MONOTONIC = 1  # the clock time.monotonic() reads on Linux
 TFD_TIMER_ABSTIME = 1
@@ -39,10 +40,16 @@ def _libc() -> ctypes.CDLL | None:
 
 
 class DeadlineTimer:
-    """One timerfd, armed for one deadline at a time (one per loop)."""
+    """One timerfd, armed for one deadline at a time (one per loop). With `period_s` it is a
+    periodic timer: armed for a deadline, it goes on expiring every period after it, and a
+    sleep until one of those expiries arms nothing (a loop's deadlines t0 + k T): the
+    timerfd_settime call of every cycle was about 50 us of a real-time cycle's CPU on this
+    VM (docs/PERFORMANCE.md, "Round 6: the 50 Hz cycle's Python in real time")."""
 
-    def __init__(self, libc: ctypes.CDLL) -> None:
+    def __init__(self, libc: ctypes.CDLL, period_s: float | None = None) -> None:
         self._libc = libc
+        self._period_ns = round(period_s * 1e9) if period_s else 0
+        self._next_ns: int | None = None  # the periodic timer's next expiry [ns], if armed
         fd = libc.timerfd_create(CLOCK_MONOTONIC, os.O_NONBLOCK | os.O_CLOEXEC)
         if fd < 0:
             err = ctypes.get_errno()
@@ -52,20 +59,33 @@ class DeadlineTimer:
         self._fut: asyncio.Future[None] | None = None  # the sleep in progress
 
     def _arm(self, deadline_s: float) -> None:
+        if self._period_ns:
+            deadline_ns = round(deadline_s * 1e9)
+            # t0 + k T in float seconds is within a nanosecond of the timer's own sum in ns
+            if self._next_ns is not None and abs(deadline_ns - self._next_ns) <= 1000:
+                return  # armed already: it expires there by itself
+            self._next_ns = deadline_ns
         sec = int(deadline_s)
         nsec = max(1, int(round((deadline_s - sec) * 1e9)))  # all zero would disarm it
         if nsec >= 1_000_000_000:
             sec, nsec = sec + 1, nsec - 1_000_000_000
-        spec = _Itimerspec(_Timespec(0, 0), _Timespec(sec, nsec))
+        self._settime(sec, nsec, self._period_ns)
+
+    def _settime(self, sec: int, nsec: int, interval_ns: int) -> None:
+        """Arm at sec:nsec (absolute; all zero disarms), every interval_ns after (0: once)."""
+        interval = _Timespec(*divmod(interval_ns, 1_000_000_000))
+        spec = _Itimerspec(interval, _Timespec(sec, nsec))
         if self._libc.timerfd_settime(self.fd, TFD_TIMER_ABSTIME, ctypes.byref(spec), None):
             err = ctypes.get_errno()
             raise OSError(err, f"timerfd_settime: {os.strerror(err)}")
 
     def _drain(self) -> bool:
         try:
-            os.read(self.fd, 8)  # the expiration count; reading clears readiness
+            count = os.read(self.fd, 8)  # the expiration count; reading clears readiness
         except BlockingIOError:
             return False
+        if self._next_ns is not None:
+            self._next_ns += int.from_bytes(count, sys.byteorder) * self._period_ns
         return True
 
     async def sleep_until(self, deadline_s: float) -> None:
@@ -81,7 +101,8 @@ class DeadlineTimer:
             loop.add_reader(self.fd, self._fired)
             self._loop = loop
         # Arming clears any expiry left from a cancelled wait (timerfd_settime(2)): it cannot
-        # end this sleep early.
+        # end this sleep early. A periodic timer not armed again has expired only at deadlines
+        # already past (drained or still to be read), none of them after this one's.
         self._arm(deadline_s)
         self._fut = fut
         try:
@@ -91,8 +112,16 @@ class DeadlineTimer:
 
     def _fired(self) -> None:
         fut = self._fut
-        if self._drain() and fut is not None and not fut.done():
+        if not self._drain():
+            return
+        if fut is not None and not fut.done():
             fut.set_result(None)
+        elif self._next_ns is not None:
+            # Nobody sleeps (a step longer than a period, a wait cancelled, a pause between
+            # schedules): stop the periodic timer rather than wake the loop every period;
+            # the next sleep arms it again.
+            self._next_ns = None
+            self._settime(0, 0, 0)
 
     def _unwatch(self) -> None:
         if self._loop is not None:
@@ -107,12 +136,12 @@ class DeadlineTimer:
             self.fd = -1
 
 
-def open_timer() -> DeadlineTimer | None:
-    """A DeadlineTimer, or None where the OS has no timerfd."""
+def open_timer(period_s: float | None = None) -> DeadlineTimer | None:
+    """A DeadlineTimer (periodic with `period_s`), or None where the OS has no timerfd."""
     libc = _libc()
     if libc is None:
         return None
     try:
-        return DeadlineTimer(libc)
+        return DeadlineTimer(libc, period_s)
     except OSError:
         return None
