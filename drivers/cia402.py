@@ -12,6 +12,7 @@ angle/rate for drive motors, steering angle/rate for steering motors.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from collections.abc import Callable
@@ -305,8 +306,10 @@ class Units:
     gear_ratio: float  # motor revolutions per output revolution (0x6091)
     rated_torque_mnm: float  # motor rated torque 0x6076 [mN m]
 
-    @property
+    @functools.cached_property
     def counts_per_rad(self) -> float:
+        # Cached (in the instance's __dict__, which a frozen dataclass's fields, equality and
+        # hash leave out): the master converts with it four times a cycle.
         return self.counts_per_rev * self.gear_ratio / (2.0 * math.pi)
 
     def rad_to_counts(self, rad: Any) -> Any:
@@ -331,6 +334,17 @@ class Units:
     def torque_to_nm(self, per_mille: Any) -> Any:
         motor_mnm = np.asarray(per_mille, dtype=float) * self.rated_torque_mnm / 1000.0
         return motor_mnm * self.gear_ratio / 1000.0
+
+    # The same conversions of a few values in Python floats, into one new float array: the
+    # same IEEE operations in the same order as the numpy ones above, at a fraction of their
+    # per-call cost (the master's feedback converts 4 values 4 times every cycle).
+    def counts_to_rad_array(self, counts: list[int]) -> np.ndarray:
+        cpr = self.counts_per_rad
+        return np.array([float(c) / cpr for c in counts])
+
+    def torque_to_nm_array(self, per_mille: list[int]) -> np.ndarray:
+        rated, gear = self.rated_torque_mnm, self.gear_ratio
+        return np.array([float(v) * rated / 1000.0 * gear / 1000.0 for v in per_mille])
 
 
 def units_for(drives: DrivesConfig, kind: str, rated_torque_mnm: float) -> Units:

@@ -288,6 +288,11 @@ class MotorController:
                 self.network.add_node(remote)
                 self.nodes[nid] = _Node(nid, kind, wheel, remote, mode, eds)
         self._drive_nodes = [self.nodes[n] for n in d.drive_node_ids]
+        # feedback(): whether the drives' Units agree, for the Units objects (by id) it was
+        # found for (a dataclass comparison of four Units every cycle otherwise)
+        self._torque_units_key: tuple[int, ...] = ()
+        self._torque_units_held: list[cia402.Units] = []
+        self._torque_units_agree = False
         self._steer_nodes = [self.nodes[n] for n in d.steer_node_ids]
         self._lock = threading.Lock()
         self._events: collections.deque[MotorEvent] = collections.deque()
@@ -594,34 +599,42 @@ class MotorController:
     def feedback(self) -> MotorFeedback:
         dn, sn = self._drive_nodes, self._steer_nodes
         with self._lock:
-            nodes = list(self.nodes.values())
             count = self._sync_count
-            statusword = {n.id: n.sw for n in nodes}
-            fresh = {n.id: n.node_sync == count for n in nodes}
+            statusword: dict[int, int] = {}
+            fresh: dict[int, bool] = {}
+            for n in self.nodes.values():
+                statusword[n.id] = n.sw
+                fresh[n.id] = n.node_sync == count
             steer_pos, steer_vel = [n.pos for n in sn], [n.vel for n in sn]
             wheel_vel, torque = [n.vel for n in dn], [n.torque for n in dn]
         du, su = self._units(dn), self._units(sn)
+        names = _STATE_NAMES
         return MotorFeedback(
-            steering_rad=su.counts_to_rad(steer_pos),
-            wheel_rate_rad_s=du.counts_s_to_rad_s(wheel_vel),
+            steering_rad=su.counts_to_rad_array(steer_pos),
+            wheel_rate_rad_s=du.counts_to_rad_array(wheel_vel),
             # Torque is per mille of each node's own rated torque (0x6076, read per node).
             torque_nm=self._torques(dn, torque),
-            steering_rate_rad_s=su.counts_s_to_rad_s(steer_vel),
+            steering_rate_rad_s=su.counts_to_rad_array(steer_vel),
             statusword=statusword,
-            state={i: _state_name(sw) for i, sw in statusword.items()},
+            state={i: names.get(sw) or _state_name(sw) for i, sw in statusword.items()},
             fresh=fresh,
             wheel_fresh=tuple(  # type: ignore[arg-type]
-                fresh[d.id] and fresh[st.id] for d, st in zip(dn, sn, strict=True)
+                [fresh[d.id] and fresh[st.id] for d, st in zip(dn, sn, strict=True)]
             ),
         )
 
     def _torques(self, nodes: list[_Node], per_mille: list[int]) -> np.ndarray:
         fallback = self._units(nodes)  # a node not configured yet has sent nothing (0)
         units = [n.units or fallback for n in nodes]
-        if all(u == fallback for u in units):
+        key = tuple(map(id, units))
+        if key != self._torque_units_key:
+            # held with their ids: no other object can take one of them while they are kept
+            self._torque_units_key, self._torque_units_held = key, units
+            self._torque_units_agree = all(u == fallback for u in units)
+        if self._torque_units_agree:
             # One conversion for the four (elementwise: the same floats as one per node); the
             # per-node path below only when the rated torques differ.
-            return np.asarray(fallback.torque_to_nm(per_mille), dtype=float)
+            return fallback.torque_to_nm_array(per_mille)
         return np.array([float(u.torque_to_nm(v)) for u, v in zip(units, per_mille, strict=True)])
 
     def _units(self, nodes: list[_Node]) -> cia402.Units:
