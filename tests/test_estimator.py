@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rover_hil import config
-from rover_hil.estimation.estimator import Estimator, SensorFrame, VOIncrement
+from rover_hil.estimation.estimator import Estimate, Estimator, SensorFrame, VOIncrement
 from rover_hil.physics import kinematics
 
 CFG = config.load()
@@ -238,3 +238,14 @@ def test_heading_option_is_validated() -> None:
         config.load(overrides=["control.estimator.heading=gyro"]).control.estimator.heading
         == "gyro"
     )
+
+
+def test_an_update_gives_every_field_of_estimate_in_its_order_and_stays_frozen() -> None:
+    # update() builds its Estimate without the dataclass's __init__ (a cycle's cost)
+    _, e = _run(Truth(0.01, 0.0, 0.01, 0.2), 0.5)
+    names = [f.name for f in dataclasses.fields(Estimate)]
+    assert list(vars(e)) == names  # to_dict() and the summaries keep the field order
+    again = Estimate(**vars(e))
+    assert again.to_dict() == e.to_dict() and repr(again) == repr(e)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        e.x_m = 1.0  # type: ignore[misc]

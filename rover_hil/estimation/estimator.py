@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -122,13 +123,13 @@ def _wheel_values(value: object, name: str) -> list[float]:
     """4 finite floats (a new list: the estimate must not alias the caller's array)."""
     try:  # a nested or non-numeric element fails float(): not 4 values either
         items = value.tolist() if isinstance(value, np.ndarray) else value
-        vals: list[float] | None = [float(v) for v in items]  # type: ignore[union-attr]
+        vals: list[float] | None = list(map(float, items))  # type: ignore[arg-type]
     except (TypeError, ValueError):
         vals = None
     if vals is None or len(vals) != 4:
         shape = np.shape(value)
         raise ValueError(f"sensor frame {name}: must have 4 values (got shape {shape})")
-    if not all(math.isfinite(v) for v in vals):
+    if not all(map(math.isfinite, vals)):
         raise ValueError(f"sensor frame {name}: must be finite (got {vals})")
     return vals
 
@@ -150,6 +151,15 @@ def _finite_or_none(value: float | None, name: str) -> float | None:
     if not math.isfinite(v):
         raise ValueError(f"sensor frame {name}: must be finite or absent (got {value!r})")
     return v
+
+
+def _estimate(**fields: Any) -> Estimate:
+    """Estimate(**fields), without the frozen dataclass's object.__setattr__ for each of its
+    21 fields (most of its cost: 4.7 -> 0.9 us, once a cycle); the same frozen object.
+    tests/test_estimator.py checks that the update gives every field."""
+    est = object.__new__(Estimate)
+    est.__dict__.update(fields)
+    return est
 
 
 def _frozen(values: list) -> np.ndarray:
@@ -335,7 +345,7 @@ class Estimator:
         if self._slope is None:
             flags.append("inclinometer_missing")
 
-        return Estimate(
+        return _estimate(
             t_s=self._t,
             x_m=self._x,
             y_m=self._y,
