@@ -436,3 +436,40 @@ def test_messages_of_one_cycle_share_their_log_time_and_a_bad_time_is_rejected(
     t = read_run(tmp_path / "run").topics["/x"].t_s
     assert [m["a"] for m in read_run(tmp_path / "run").topics["/x"].messages] == [1, 2, 4]
     assert t[0] == t[1] and t[2] - t[0] == pytest.approx(1.0)
+
+
+def test_a_log_later_call_logs_its_messages_in_its_place_from_the_writer(tmp_path: Path) -> None:
+    rec = RunRecorder(tmp_path / "run", flush_interval_s=0.05)
+    main = threading.get_ident()
+    threads: list[int] = []
+
+    def tap(t: float, values: list[float]) -> None:
+        threads.append(threading.get_ident())
+        rec.log("/b", t, {"v": values})
+        rec.log_pose("/pose", t, values[0], values[1], 0.5)
+
+    for i in range(30):
+        t = 0.02 * i
+        rec.log("/a", t, {"i": i})
+        rec.log_later(tap, t, [float(i), -float(i)])
+        rec.log("/c", t, {"i": i})
+    rec.close()
+    msgs = _mcap_messages(tmp_path / "run" / "telemetry.mcap")
+    # the writer made them (the loop only queued the call), in the call's place: the file
+    # holds what calling tap() in the loop would have written, in the same order
+    assert threads and main not in threads
+    assert [m[0] for m in msgs] == ["/a", "/b", "/pose", "/c"] * 30
+    assert [m[4]["v"] for m in msgs if m[0] == "/b"] == [[float(i), -float(i)] for i in range(30)]
+    assert [m[4].pose.position.x for m in msgs if m[0] == "/pose"] == [float(i) for i in range(30)]
+    assert rec.messages_written == 120 and rec.dropped == 0
+
+
+def test_log_later_runs_at_once_before_the_clock_and_without_a_writer(tmp_path: Path) -> None:
+    rec = RunRecorder(tmp_path / "run", deferred_clock=True)
+    calls: list[int] = []
+    rec.log_later(lambda: calls.append(threading.get_ident()))  # before start_clock()
+    assert calls == [threading.get_ident()]
+    rec.start_clock(time.time_ns(), "wall")
+    rec.close()
+    rec.log_later(lambda: calls.append(0))  # closed: at once, its messages dropped as any
+    assert calls[-1] == 0

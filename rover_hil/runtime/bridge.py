@@ -39,7 +39,8 @@ log = logging.getLogger(__name__)
 
 class Recorder(Protocol):
     """What the bridge logs through (RunRecorder). A recorder may also offer
-    start_clock(origin_ns, kind): the bridge calls it when the loops start."""
+    start_clock(origin_ns, kind): the bridge calls it when the loops start; and
+    log_later(fn, *args): the per-cycle taps then go through it (else they run at once)."""
 
     def log(self, topic: str | tp.Topic, t_s: float, payload: Any) -> None: ...
     def log_pose(self, topic: str, t_s: float, x: float, y: float, yaw: float) -> None: ...
@@ -75,6 +76,10 @@ class RunResult:
     clock_start_ns: int | None = None  # wall clock at run time 0 [epoch ns]
     clock_samples: list[tuple[float, int]] = field(default_factory=list)  # (t_s, wall ns), 1 Hz
     clock_end: tuple[float, int] | None = None  # the last sensor cycle's (t_s, wall ns)
+
+
+def _call_now(fn: Callable[..., Any], *args: Any) -> None:
+    fn(*args)
 
 
 class Bridge:
@@ -141,6 +146,11 @@ class Bridge:
         self._gyro_count = 0
         self._incl_count = 0
         self._last_cmd: WheelCommand | None = None
+        self._last_cmd_rates: list[float] = []  # its wheel rates as floats (supervisor.tracking)
+        self._feedback_timeout_s = cfg.control.safety.feedback_timeout_s
+        # The per-cycle taps build and encode their payloads in the recorder's writer thread
+        # where it can (RunRecorder.log_later), else here.
+        self._later: Callable[..., None] = getattr(recorder, "log_later", None) or _call_now
         self._sensor_loop: Loop | None = None
         self._control_loop: Loop | None = None
         self._t = 0.0
@@ -160,12 +170,11 @@ class Bridge:
             self.rec.log(tp.CLOCK, t, tp.ClockTick(wall_ns))
         sup = self.supervisor
         motors = self.io.motors
-        safety = self.cfg.control.safety
         motors.sync()
         if self.lockstep:
             fb, gyro_s, incl_s = await self._lockstep_inputs()
         else:
-            fb = await motors.wait_feedback(safety.feedback_timeout_s)
+            fb = await motors.wait_feedback(self._feedback_timeout_s)
             gyro_s, incl_s = self._serial_samples()
         vo_items: list = []
         if self.vo is not None:
@@ -197,19 +206,22 @@ class Bridge:
         self.est = est
         if self.rec is not None:
             # The estimator's exact input, so that `rover-hil replay` can run it again.
-            self.rec.log(tp.ESTIMATOR_INPUT, t, frame_payload(frame))
+            self._later(self._log_estimator_input, t, frame)
         pp = self.path.closest(est.x_m, est.y_m)
         theta_e = wrap_angle(est.yaw_rad - pp.tangent_rad)
         self.result.errors.append((t, pp.lateral_error_m, theta_e))
         self.result.last_estimate = est
         sup.estimate(t, pp.lateral_error_m, list(est.wheel_slip_ratio))
+        # one list of the measured rates for the supervisor and /wheels/feedback (the
+        # payload is encoded in log(), and tracking only reads it)
+        rates = tp.floats(fb.wheel_rate_rad_s)
         if self._last_cmd is not None:
-            sup.tracking(
-                t, tp.floats(self._last_cmd.wheel_rate_rad_s), tp.floats(fb.wheel_rate_rad_s)
-            )
+            sup.tracking(t, self._last_cmd_rates, rates)
         if self.rec is not None:
             sup.recorder_error(self.rec.error)
-            self._record_sensor(t, fb, est, pp, theta_e, gyro_s, incl_s, vo_items)
+            self._later(
+                self._record_sensor, t, fb, rates, est, pp, theta_e, gyro_s, incl_s, vo_items
+            )
         if self.truth is not None:
             self._record_truth(t)
         if self._control_loop is not None:
@@ -241,11 +253,12 @@ class Bridge:
         self._count_outcome(cmd.info, clamps)
         self.io.motors.set_targets(cmd.steering_rad, cmd.wheel_rate_rad_s)
         self._last_cmd = cmd
+        self._last_cmd_rates = tp.floats(cmd.wheel_rate_rad_s)  # read, never changed
         if self.rec is not None:
             self.rec.log(
                 tp.WHEEL_TARGETS,
                 t,
-                tp.WheelTargets(tp.floats(cmd.steering_rad), tp.floats(cmd.wheel_rate_rad_s)),
+                tp.WheelTargets(tp.floats(cmd.steering_rad), self._last_cmd_rates),
             )
             # estimate_t_s: which estimate this command came from (in real time the control
             # step may run before or after the sensor step of the same deadline); replay uses it.
@@ -291,12 +304,12 @@ class Bridge:
 
     def _serial_samples(self) -> tuple[Any, Any]:
         """The newest gyro and inclinometer samples of this cycle, None if nothing new."""
-        out = []
-        for sensor, attr in ((self.io.gyro, "_gyro_count"), (self.io.inclinometer, "_incl_count")):
-            seen = getattr(self, attr)
-            out.append(sensor.latest() if sensor.count > seen else None)
-            setattr(self, attr, sensor.count)
-        return out[0], out[1]
+        gyro, incl = self.io.gyro, self.io.inclinometer
+        gyro_s = gyro.latest() if gyro.count > self._gyro_count else None
+        self._gyro_count = gyro.count
+        incl_s = incl.latest() if incl.count > self._incl_count else None
+        self._incl_count = incl.count
+        return gyro_s, incl_s
 
     async def _lockstep_inputs(self) -> tuple[Any, Any, Any]:
         """Lockstep: the cycle's drive feedback and serial samples, waited for by event. The
@@ -338,7 +351,7 @@ class Bridge:
     # ----------------------------------------------------------------- telemetry taps
     # One rec.log(topic, t, payload) per topic, each payload built field by field: alike by
     # shape (the `duplicates` report pairs them), each a different topic of topics.py.
-    def _record_sensor(self, t, fb, est, pp, theta_e, gyro_s, incl_s, vo_items) -> None:
+    def _record_sensor(self, t, fb, rates, est, pp, theta_e, gyro_s, incl_s, vo_items) -> None:
         rec = self.rec
         rec.log_pose(tp.POSE.name, t, est.x_m, est.y_m, est.yaw_rad)
         rec.log_transform(tp.TF.name, t, est.x_m, est.y_m, est.yaw_rad)
@@ -347,7 +360,7 @@ class Bridge:
             t,
             tp.WheelFeedback(
                 steering_rad=tp.floats(fb.steering_rad),
-                wheel_rate_rad_s=tp.floats(fb.wheel_rate_rad_s),
+                wheel_rate_rad_s=rates,
                 torque_nm=tp.floats(fb.torque_nm),
                 statusword={str(k): v for k, v in fb.statusword.items()},
                 fresh={str(k): bool(v) for k, v in fb.fresh.items()},
@@ -384,35 +397,42 @@ class Bridge:
                 tp.VOResult(ts, e.dx_m, e.dy_m, e.dyaw_rad, e.confidence, bool(e.ok), e.reason),
             )
 
+    def _log_estimator_input(self, t: float, frame: SensorFrame) -> None:
+        self.rec.log(tp.ESTIMATOR_INPUT, t, frame_payload(frame))
+
     def _record_truth(self, t: float) -> None:
-        truth = self.truth()
+        truth = self.truth()  # a new dict of new lists every call (SimRig.truth)
         pp = self.path.closest(truth["x_m"], truth["y_m"])
         th = wrap_angle(truth["yaw_rad"] - pp.tangent_rad)
         self.result.truth_errors.append((t, pp.lateral_error_m, th))
         self.result.final_truth = truth
         mc = truth.get("mocap")
+        new_mc = None
         if mc is not None and (self.result.mocap is None or mc["seq"] != self.result.mocap["seq"]):
             mp = self.path.closest(mc["x_m"], mc["y_m"])
             self.result.mocap_errors.append(
                 (t, mp.lateral_error_m, wrap_angle(mc["yaw_rad"] - mp.tangent_rad))
             )
-            self.result.mocap = mc
-            if self.rec is not None:
-                self.rec.log_pose(tp.MOCAP_POSE.name, t, mc["x_m"], mc["y_m"], mc["yaw_rad"])
+            self.result.mocap = new_mc = mc
         if self.rec is not None:
-            self.rec.log_pose(
-                tp.GROUND_TRUTH_POSE.name, t, truth["x_m"], truth["y_m"], truth["yaw_rad"]
-            )
-            self.rec.log(
-                tp.GROUND_TRUTH,
-                t,
-                tp.GroundTruth(
-                    slip_ratio=tp.floats(truth.get("slip_ratio", [])),
-                    slip_angle_rad=tp.floats(truth.get("slip_angle_rad", [])),
-                    lateral_error_m=pp.lateral_error_m,
-                    heading_error_rad=th,
-                ),
-            )
+            self._later(self._log_truth, t, truth, pp, th, new_mc)
+
+    def _log_truth(self, t: float, truth: dict, pp: Any, th: float, mc: dict | None) -> None:
+        """The truth's taps: the new motion-capture sample if any, then the ground truth."""
+        rec = self.rec
+        if mc is not None:
+            rec.log_pose(tp.MOCAP_POSE.name, t, mc["x_m"], mc["y_m"], mc["yaw_rad"])
+        rec.log_pose(tp.GROUND_TRUTH_POSE.name, t, truth["x_m"], truth["y_m"], truth["yaw_rad"])
+        rec.log(
+            tp.GROUND_TRUTH,
+            t,
+            tp.GroundTruth(
+                slip_ratio=tp.floats(truth.get("slip_ratio", [])),
+                slip_angle_rad=tp.floats(truth.get("slip_angle_rad", [])),
+                lateral_error_m=pp.lateral_error_m,
+                heading_error_rad=th,
+            ),
+        )
 
     # ----------------------------------------------------------------- the run
     async def run(self) -> RunResult:

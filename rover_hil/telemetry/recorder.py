@@ -4,7 +4,8 @@ summary.json), and the live stream when one is asked for (rover_hil.telemetry.li
 The MCAP is written by the Foxglove SDK (foxglove-sdk: `foxglove.open_mcap`, one SDK channel
 per topic, rover_hil.telemetry.encoding for what goes on each). The loops never call the SDK:
 they only call `log*()` and the CAN listener, each of which encodes the message (protobuf by
-the SDK's Rust core, or orjson) and appends it to one bounded queue. One writer thread drains
+the SDK's Rust core, or orjson) and appends it to one bounded queue, or `log_later()`, which
+queues a tap whose messages the writer builds and encodes in its place. One writer thread drains
 it into the SDK and can.log every `DRAIN_INTERVAL_S` (100 ms). The queue is a plain deque, not a
 queue.Queue: a cycle of the drive makes about fifty items (a dozen messages, the CAN frames),
 and a Queue's lock and wake-up of the writer per item cost more CPU than encoding them
@@ -193,6 +194,9 @@ class RunRecorder:
         self._held: list[tuple[Callable[..., Any], tuple[Any, ...]]] = []
         self._held_lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        # log_later(): the messages of a call the writer runs, handled in its queue's place
+        self._expanding: list[tuple[Any, ...]] | None = None
+        self._writer_id: int | None = None
         # before the loops start: their first message would pay for the first descriptor
         encoding.prepare_native(t.schema for t in topics.TOPICS.values())
         if self.run_dir is not None:
@@ -343,6 +347,27 @@ class RunRecorder:
             if line is not None:
                 data = encoding.log_line(line)
                 self._put(("msg", topics.LOG.name, topics.LOG.schema, t_ns, data))
+
+    def log_later(self, fn: Callable[..., Any], *args: Any) -> None:
+        """`fn(*args)`, a tap that makes its payloads and logs them, run by the writer thread
+        in this call's place in the queue: its messages are the same and come in the same
+        order among the others as if it ran here, but their building and encoding leave the
+        loop (the writer does five cycles of them at a time, on warm caches: docs/
+        PERFORMANCE.md, "Round 6: the 50 Hz cycle's Python in real time"). `args` must not
+        change after the call (frozen estimates, fresh lists). Run at once without a writer
+        thread, with a live view (its messages go out as they are made), before
+        start_clock() and when the queue is full (each message then counted as dropped)."""
+        if (
+            self._thread is None
+            or self.live is not None
+            or self.origin_ns is None
+            or self.error is not None
+            or self._closed
+            or len(self._q) >= self._queue_size
+        ):
+            fn(*args)
+            return
+        self._q.append(("call", fn, args))
 
     def _native_topic(self, topic: str | Topic, schema_name: str) -> str | None:
         """The name of a topic logged with a Foxglove-native helper; None (rejected) if the
@@ -511,6 +536,10 @@ class RunRecorder:
         self._q.append(("meta", name, data))
 
     def _put(self, item: tuple[Any, ...]) -> None:
+        out = self._expanding
+        if out is not None and threading.get_ident() == self._writer_id:
+            out.append(item)  # a log_later() call's message: handled in the call's place
+            return
         if self.live is not None and not self._closed:
             self.live.offer(item)
         if self._thread is None:
@@ -544,6 +573,7 @@ class RunRecorder:
     def _run(self) -> None:
         next_flush = time.monotonic() + self.flush_interval_s
         q = self._q
+        self._writer_id = threading.get_ident()
         try:
             while True:
                 stopping = self._stop.is_set()  # before the drain: what came before is written
@@ -568,6 +598,15 @@ class RunRecorder:
 
     def _handle(self, item: tuple[Any, ...]) -> None:
         kind = item[0]
+        if kind == "call":  # log_later(): its messages here, in order
+            self._expanding = out = []
+            try:
+                item[1](*item[2])
+            finally:
+                self._expanding = None
+            for msg in out:
+                self._handle(msg)
+            return
         if kind == "can":
             self._candump.write(item[1])
             self.frames_written += 1
