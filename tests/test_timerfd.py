@@ -4,6 +4,7 @@ stale expiry does not end the next sleep early, and the scheduler uses it on the
 from __future__ import annotations
 
 import asyncio
+import select
 import sys
 import time
 
@@ -140,7 +141,12 @@ def test_a_periodic_timer_is_armed_once_per_schedule_and_never_wakes_early() -> 
     finally:
         timer.close()
     assert max(early) <= 0.0
-    assert [a[2] for a in arms] == [4_000_000, 4_000_000]  # once per schedule
+    assert all(a[2] == 4_000_000 for a in arms)
+    # Once per schedule; a busy host may wake a sleep a whole period late, and the expiries
+    # it slept through are then counted, and the next sleep armed again: at most one arm
+    # more for each such wake.
+    late = sum(-e >= period for e in early)
+    assert 2 <= len(arms) <= 2 + late
 
 
 def test_a_periodic_timer_that_fires_with_nobody_asleep_stops_and_rearms() -> None:
@@ -148,24 +154,21 @@ def test_a_periodic_timer_that_fires_with_nobody_asleep_stops_and_rearms() -> No
     timer = open_timer(period)
     assert timer is not None
 
-    async def run() -> tuple[bool, int, float]:
+    async def run() -> tuple[bool, bool, float]:
         t0 = time.monotonic() + 0.002
         await timer.sleep_until(t0)
         # A step longer than two periods: the expiries at t0 + T and t0 + 2T find nobody.
         time.sleep(2.5 * period)
         await asyncio.sleep(0.001)  # the loop reads them (and stops the timer)
         stopped = timer._next_ns is None
-        fired = []
-        loop = asyncio.get_running_loop()
-        loop.call_later(0.03, lambda: fired.append(time.monotonic()))
-        deadline = t0 + 20 * period
+        time.sleep(3 * period)  # a periodic timer still armed would have expired again
+        quiet = select.select([timer.fd], [], [], 0)[0] == []
+        deadline = time.monotonic() + 0.02
         await timer.sleep_until(deadline)  # armed again, not ended by a stale expiry
-        late = time.monotonic() - deadline
-        await asyncio.sleep(0.04)
-        return stopped, len(fired), late
+        return stopped, quiet, time.monotonic() - deadline
 
     try:
-        stopped, n, late = asyncio.run(asyncio.wait_for(run(), 5.0))
+        stopped, quiet, late = asyncio.run(asyncio.wait_for(run(), 5.0))
     finally:
         timer.close()
-    assert stopped and n == 1 and late >= 0.0
+    assert stopped and quiet and late >= 0.0
