@@ -473,3 +473,15 @@ def test_log_later_runs_at_once_before_the_clock_and_without_a_writer(tmp_path: 
     rec.close()
     rec.log_later(lambda: calls.append(0))  # closed: at once, its messages dropped as any
     assert calls[-1] == 0
+
+
+def test_a_log_later_tap_that_raises_stops_the_telemetry_and_names_itself(tmp_path: Path) -> None:
+    rec = RunRecorder(tmp_path / "run", flush_interval_s=0.05)
+
+    def broken_tap(t: float) -> None:
+        raise KeyError("x_m")
+
+    rec.log("/a", 0.0, {"i": 0})
+    rec.log_later(broken_tap, 0.0)
+    rec.close()
+    assert rec.error is not None and "broken_tap" in rec.error and "KeyError" in rec.error

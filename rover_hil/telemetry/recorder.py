@@ -602,6 +602,9 @@ class RunRecorder:
             self._expanding = out = []
             try:
                 item[1](*item[2])
+            except Exception as e:  # a bug in a tap stops the telemetry (and so the run)
+                name = getattr(item[1], "__qualname__", repr(item[1]))
+                raise RuntimeError(f"telemetry tap {name} failed: {type(e).__name__}: {e}") from e
             finally:
                 self._expanding = None
             for msg in out:
