@@ -71,13 +71,30 @@ def grid_points(width: int, height: int, params: VOParams) -> np.ndarray:
     return np.stack([gx.ravel(), gy.ravel()], axis=-1).astype(np.float32).reshape(-1, 1, 2)
 
 
+@dataclass(frozen=True)
+class _Grid:
+    """What every frame pair of one image size and parameters shares (read-only arrays)."""
+
+    pts: np.ndarray  # (N, 1, 2) float32: grid_points
+    q1: np.ndarray  # (N, 2) float32: the points centred, y up (the fit's first point set)
+    centre: np.ndarray  # (2,) float32: the image centre ((W-1)/2, (H-1)/2), exact in float32
+    flip: np.ndarray  # (2,) float32: (1, -1), image rows down to body y up
+    hi: np.ndarray  # (N, 2) float32: (W-1, H-1) per point, the last pixel a point may be on
+
+
 @functools.lru_cache(maxsize=8)
-def _grid(width: int, height: int, params: VOParams) -> np.ndarray:
-    """grid_points, made once per image size and parameters (it was ~5 % of a frame pair's
-    time): read-only, as every call shares it."""
+def _grid(width: int, height: int, params: VOParams) -> _Grid:
+    """The grid and what follows from it alone, made once per image size and parameters
+    (grid_points was ~5 % of a frame pair's time; the centred points as many calls again):
+    read-only, as every call shares them."""
     pts = grid_points(width, height, params)
-    pts.setflags(write=False)
-    return pts
+    centre = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
+    q1 = ((pts.reshape(-1, 2) - centre) * np.array([1.0, -1.0])).astype(np.float32)
+    hi = np.tile(np.array([width - 1, height - 1], np.float32), (len(pts), 1))
+    grid = _Grid(pts, q1, centre.astype(np.float32), np.array([1.0, -1.0], np.float32), hi)
+    for a in (grid.pts, grid.q1, grid.centre, grid.flip, grid.hi):
+        a.setflags(write=False)
+    return grid
 
 
 def _check_image(name: str, img: np.ndarray) -> None:
@@ -136,8 +153,8 @@ def estimate_motion(
     if dt_s is not None and not dt_s > 0:
         raise ValueError(f"estimate_motion: dt_s must be > 0 (got {dt_s})")
     h, w = prev.shape
-    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0], dtype=np.float64)
-    pts = _grid(w, h, p)
+    grid = _grid(w, h, p)
+    pts = grid.pts
     n = len(pts)
 
     flags = cv2.OPTFLOW_LK_GET_MIN_EIGENVALS
@@ -146,9 +163,9 @@ def estimate_motion(
         # Seed LK with the gyro's rotation about the image centre (image rows point down, so
         # a CCW body yaw turns image content by +dyaw in (u, v)): p2 = c + R(dyaw)(p1 - c).
         c, s = math.cos(gyro_dyaw_rad), math.sin(gyro_dyaw_rad)
-        rel = pts.reshape(-1, 2) - centre.astype(np.float32)
+        rel = pts.reshape(-1, 2) - grid.centre
         rot = np.array([[c, -s], [s, c]], dtype=np.float32)
-        guess = (rel @ rot.T + centre.astype(np.float32)).astype(np.float32).reshape(-1, 1, 2)
+        guess = (rel @ rot.T + grid.centre).astype(np.float32).reshape(-1, 1, 2)
         flags |= cv2.OPTFLOW_USE_INITIAL_FLOW
     win = (p.lk_window_px, p.lk_window_px)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, p.lk_max_iters, p.lk_epsilon_px)
@@ -156,18 +173,23 @@ def estimate_motion(
         prev, curr, pts, guess, winSize=win, maxLevel=p.lk_levels, criteria=crit,
         flags=flags, minEigThreshold=p.min_eig,
     )  # fmt: skip
-    good = status.ravel() == 1
-    # LK may report points that drifted outside the image as tracked; drop them.
+    # LK may report points that drifted outside the image as tracked; drop them (a NaN
+    # fails both tests).
     q = nxt.reshape(-1, 2)
-    good &= (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
-    tracked = int(good.sum())
+    inside = (q >= 0) & (q <= grid.hi)
+    good = np.logical_and(inside[:, 0], inside[:, 1])
+    good &= status.ravel() == 1
+    tracked = int(np.count_nonzero(good))
     if tracked < p.min_inliers:
         return _reject(f"low texture: {tracked} of {n} windows trackable", n, tracked)
 
-    # Fit in centred pixel coordinates with y up (body axes, in pixels).
-    flip = np.array([1.0, -1.0])
-    q1 = ((pts.reshape(-1, 2)[good] - centre) * flip).astype(np.float32)
-    q2 = ((q[good] - centre) * flip).astype(np.float32)
+    # Fit in centred pixel coordinates with y up (body axes, in pixels). In float32 the
+    # centring is the float64 difference rounded once (the exact difference of a float32 and
+    # a half-integer fits a float64), and the flip is exact: the same values as in float64.
+    q1 = grid.q1[good]
+    q2 = q[good]
+    q2 -= grid.centre
+    q2 *= grid.flip
     m, inl = cv2.estimateAffinePartial2D(
         q1, q2, method=cv2.RANSAC, ransacReprojThreshold=p.ransac_threshold_px,
         maxIters=2000, confidence=0.995, refineIters=10,
@@ -175,19 +197,25 @@ def estimate_motion(
     if m is None or inl is None:
         return _reject("no consistent motion (fit failed)", n, tracked)
     mask = inl.ravel() == 1
-    inliers = int(mask.sum())
-    a, b = float(m[0, 0]), float(m[1, 0])
+    inliers = int(np.count_nonzero(mask))
+    (a, _, t0), (b, _, t1) = m.tolist()
     scale = math.hypot(a, b)
     alpha = math.atan2(b, a)  # q2 = scale R(alpha) q1 + t, and alpha = -dyaw
     dyaw = -alpha
-    t = m[:, 2].astype(np.float64)
     cy, sy = math.cos(dyaw), math.sin(dyaw)
-    d_px = -np.array([cy * t[0] - sy * t[1], sy * t[0] + cy * t[1]]) / scale
+    # Python floats: the same IEEE operations, one by one, as numpy's float64 did here.
+    dpx, dpy = -(cy * t0 - sy * t1) / scale, -(sy * t0 + cy * t1) / scale
     m_per_px = mm_per_px * 1e-3
-    dx, dy = float(d_px[0] * m_per_px), float(d_px[1] * m_per_px)
-    pred = q1[mask] @ m[:, :2].T + m[:, 2]
-    resid = float(np.sqrt(np.mean(np.sum((pred - q2[mask]) ** 2, axis=1)))) if inliers else math.nan
-    shift = float(math.hypot(*d_px))
+    dx, dy = dpx * m_per_px, dpy * m_per_px
+    resid = math.nan
+    if inliers:
+        # numpy's reductions, as np.sqrt(np.mean(np.sum(d ** 2, axis=1))) made them: each
+        # row's two squares added, then the rows' pairwise sum over the inliers.
+        d = q1[mask] @ m[:, :2].T + m[:, 2]
+        d -= q2[mask]
+        d *= d
+        resid = math.sqrt(float(np.add.reduce(np.add.reduce(d, axis=1))) / inliers)
+    shift = math.hypot(dpx, dpy)
     fit = dict(dx_m=dx, dy_m=dy, dyaw_rad=dyaw, scale=scale, residual_px=resid, shift_px=shift)
 
     if inliers < p.min_inliers:
