@@ -365,21 +365,17 @@ class CameraRenderer:
         cm, sm = math.cos(e.mount_yaw_rad), math.sin(e.mount_yaw_rad)
         vcx, vcy = cm * vbx_m_s + sm * vby_m_s, -sm * vbx_m_s + cm * vby_m_s  # camera axes
         blur_px = math.hypot(vcx, vcy) * sim.exposure_s / self.m_per_px
-        warped = self._warp(x_m, y_m, yaw_rad + e.mount_yaw_rad, blur_px)
+        f = self._warp(x_m, y_m, yaw_rad + e.mount_yaw_rad, blur_px).astype(np.float32)
         contrast, dh = self.conditions(x_m, y_m) if self.conditions is not None else (1.0, 0.0)
         if low_texture:
             contrast *= sim.low_texture_contrast
-        if low_texture and sim.low_texture_blur_px > 0:
-            f = cv2.GaussianBlur(warped.astype(np.float32), (0, 0), sim.low_texture_blur_px)
-            # In place, the same float32 operations as mean + contrast * (f - mean): a fresh
-            # full-frame temporary per operation costs its page faults.
-            f -= sim.mean_dn
-            f *= contrast
-            f += sim.mean_dn
-        else:
-            # The warp's pixels are the 256 grey levels: the same float32 operations on
-            # each level, looked up (one pass instead of the conversion and three).
-            f = cv2.LUT(warped, _contrast_lut(sim.mean_dn, contrast))
+            if sim.low_texture_blur_px > 0:
+                f = cv2.GaussianBlur(f, (0, 0), sim.low_texture_blur_px)
+        # In place, the same float32 operations as mean + contrast * (f - mean): a fresh
+        # full-frame temporary per operation costs its page faults.
+        f -= sim.mean_dn
+        f *= contrast
+        f += sim.mean_dn
         # Optics: the point spread and the defocus blur circle (diameter d, sd d / 4 for a
         # uniform disc), added as Gaussians.
         d = e.defocus_px_per_m * abs(dh)
@@ -403,16 +399,6 @@ class CameraRenderer:
             r2 = (u - (self.width - 1) / 2) ** 2 + (v - (self.height - 1) / 2) ** 2
             self._vignette = 1.0 - np.float32(self.errors.vignetting) * r2 / r2.max()
         return self._vignette
-
-
-def _contrast_lut(mean_dn: float, contrast: float) -> np.ndarray:
-    """float32 mean + contrast * (level - mean) of each grey level 0-255, in the operations
-    and the order the render applies them to a float32 frame (each rounded to float32)."""
-    lut = np.arange(256, dtype=np.float32)
-    lut -= mean_dn
-    lut *= contrast
-    lut += mean_dn
-    return lut
 
 
 def _line_kernel(du: float, dv: float, length_px: float) -> np.ndarray:

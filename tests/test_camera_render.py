@@ -176,21 +176,3 @@ def test_camera_sim_warm_up_in_a_thread_gives_the_same_frames(cfg) -> None:  # t
     early.warm_up(0.0, 0.0, 0.0)
     early.close()  # waits for the warm-up, then stops the threads it started
     assert early._warming is None
-
-
-def test_contrast_lookup_is_the_float32_contrast_step() -> None:
-    """The field render looks the contrast step up per grey level: bit for bit what the
-    in-place float32 operations on the converted frame give, for any contrast and mean."""
-    from firmware_sim.camera import _contrast_lut
-
-    levels = np.arange(256, dtype=np.uint8).reshape(16, 16)
-    rng = np.random.default_rng(5)
-    for contrast in [0.0, 1.0, 0.03, 1.7, *rng.uniform(0.0, 2.0, 20)]:
-        for mean in (128.0, 101.3):
-            f = levels.astype(np.float32)
-            f -= mean
-            f *= float(contrast)
-            f += mean
-            looked_up = cv2.LUT(levels, _contrast_lut(mean, float(contrast)))
-            assert looked_up.dtype == np.float32
-            assert np.array_equal(looked_up.view(np.uint32), f.view(np.uint32))
