@@ -150,13 +150,21 @@ class SandTexture:
         if t is not None:
             return t
         T, P = self.tile, self.pad
-        block = np.empty((3 * T, 3 * T), np.float32)
-        for j in (-1, 0, 1):
-            for i in (-1, 0, 1):
-                block[(j + 1) * T : (j + 2) * T, (i + 1) * T : (i + 2) * T] = self._noise_tile(
-                    ix + i, iy + j
-                )
-        noise = block[T - P : 2 * T + P, T - P : 2 * T + P]
+        # The tile's noise with a border of P borrowed from its eight neighbours, copied as
+        # just that (T + 2P square, not the 3T square of all nine tiles: 1.25 of 9.4 MB here).
+        # The filters see the same pixels either way: OpenCV takes a numpy view for an array
+        # of its own and reflects at its edges, never reading the memory around it.
+        noise = np.empty((T + 2 * P, T + 2 * P), np.float32)
+        spans = ((-1, T - P, T), (0, 0, T), (1, 0, P))  # neighbour, its rows/cols [start, stop)
+        r = 0
+        for j, r0, r1 in spans:
+            c = 0
+            for i, c0, c1 in spans:
+                noise[r : r + r1 - r0, c : c + c1 - c0] = self._noise_tile(ix + i, iy + j)[
+                    r0:r1, c0:c1
+                ]
+                c += c1 - c0
+            r += r1 - r0
         acc = np.zeros_like(noise)
         for k, w in self._kernels:
             acc += w * cv2.sepFilter2D(noise, cv2.CV_32F, k, k, borderType=cv2.BORDER_REFLECT)

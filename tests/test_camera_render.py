@@ -59,6 +59,30 @@ def test_texture_statistics_and_no_seams(cfg) -> None:  # type: ignore[no-untype
     assert np.array_equal(tex.tile_image(-1, -1)[T // 2 :, T // 2 :], reg[: T // 2, : T // 2])
 
 
+def test_tile_is_the_filtered_centre_of_its_nine_noise_tiles(cfg) -> None:  # type: ignore[no-untyped-def]
+    """A tile is its own noise and its neighbours' within the filters' reach, filtered with
+    reflection at that region's edge: bit for bit the centre of the 3x3 noise block filtered
+    as a view (how tiles were made before only the region was copied), also for a grain wider
+    than a small tile's half."""
+    for sim in (
+        cfg.sim.camera,
+        dataclasses.replace(cfg.sim.camera, tile_px=64, coarse_sigma_px=21.0, texture_seed=4),
+    ):
+        tex = SandTexture(sim)
+        T, P = tex.tile, tex.pad
+        for ix, iy in ((0, 0), (-3, 2), (5, -1)):
+            block = np.block(
+                [[tex._noise_tile(ix + i, iy + j) for i in (-1, 0, 1)] for j in (-1, 0, 1)]
+            )
+            view = block[T - P : 2 * T + P, T - P : 2 * T + P]
+            acc = np.zeros_like(view)
+            for k, w in tex._kernels:
+                acc += w * cv2.sepFilter2D(view, cv2.CV_32F, k, k, borderType=cv2.BORDER_REFLECT)
+            core = acc[P : P + T, P : P + T] * tex._scale + sim.mean_dn
+            expected = np.clip(core + 0.5, 0, 255).astype(np.uint8)
+            assert np.array_equal(tex.tile_image(ix, iy), expected)
+
+
 def test_run_of_two_metres_never_repeats(renderer, cfg) -> None:  # type: ignore[no-untyped-def]
     """Views along a 2 m straight run, incl. shifts of whole tiles, are mutually uncorrelated."""
     px = cfg.sensors.camera.mm_per_px * 1e-3
