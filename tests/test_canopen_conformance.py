@@ -162,7 +162,8 @@ VM_JOB = ROOT / "tools" / "canopen_conformance_vm.sh"
 VM_SCALE = 10  # wall-clock allowances in the qemu TCG guest (Python 30-50x slower there)
 VM_TIMEOUT_S = 900
 # tools/vcan-vm runs one VM at a time on the machine: ours may first wait for another's,
-# which its own --timeout bounds (the two-process job's is longer than ours: its hang guard).
+# which its own --timeout bounds: the longest a suite gives is the VM job's
+# (tests/test_vcan_two_process.py VM_LOCK_WAIT_S, 2 x its 1800 s hang guard).
 VM_WAIT_S = 2 * 1800
 
 

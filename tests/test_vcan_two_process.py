@@ -42,6 +42,10 @@ VIVID = "vivid n_devs=1 node_types=0x1 num_inputs=1 input_types=0x0"  # one webc
 VIDEO = (320, 180, 10.0)  # a size and rate vivid's webcam input offers
 # Before F is known nothing can be derived: boot, imports and the workload, at any speed.
 HANG_GUARD_S = 1800
+# tools/vcan-vm runs one VM at a time on the machine: a boot may first wait for another
+# suite's VM, which holds the lock at most for its own --timeout; the longest a suite gives
+# is this job's (2 x HANG_GUARD_S, run_job). Every wait on a VM here allows for it.
+VM_LOCK_WAIT_S = 2 * HANG_GUARD_S
 # After F is known: the job's wall time (the bench's motion holds, the drive's duration)
 # plus its CPU work, which takes F times its native time.
 JOB_WALL_S, JOB_NATIVE_CPU_S = 120.0, 25.0
@@ -50,7 +54,11 @@ SYNC_ID = 0x080
 # make test-full: minutes of TCG emulation beside the fast suite, which checks the same
 # hardware builder over the host's own bus (tests/test_can_local.py: firmware-sim as a
 # second process, ptys, the camera socket, VO).
-pytestmark = [pytest.mark.vcan, pytest.mark.full, pytest.mark.timeout(HANG_GUARD_S + 3600)]
+pytestmark = [
+    pytest.mark.vcan,
+    pytest.mark.full,
+    pytest.mark.timeout(VM_LOCK_WAIT_S + HANG_GUARD_S + 3600),
+]
 
 
 def _tail(path: Path, n: int = 15) -> str:
@@ -112,14 +120,14 @@ def run_job(out: Path) -> dict:
     env = dict(os.environ, HOST_S=f"{host_s:.6f}", ROVER_HIL_CACHE=str(default_cache_dir()))
     env |= {"VIDEO_WIDTH": str(VIDEO[0]), "VIDEO_HEIGHT": str(VIDEO[1])}
     env["VIDEO_FPS"] = f"{VIDEO[2]:g}"
-    cmd = [sys.executable, str(VM), "--timeout", str(HANG_GUARD_S * 2), "--rw", str(out)]
+    cmd = [sys.executable, str(VM), "--timeout", str(VM_LOCK_WAIT_S), "--rw", str(out)]
     cmd += ["--module", VIVID, "--script", str(SESSION), "--", str(out), str(DRIVE_S)]
     t0 = time.monotonic()
     p = subprocess.Popen(
         cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True,
     )  # fmt: skip
-    deadline = t0 + HANG_GUARD_S
+    deadline = t0 + VM_LOCK_WAIT_S + HANG_GUARD_S
     factor = None
     overran = ""
     stamps = 0
@@ -360,7 +368,7 @@ def test_two_processes_exchange_frames_over_socketcan_in_the_vm(tmp_path: Path) 
             text=True,
             env=env,
             cwd=ROOT,
-            timeout=260,
+            timeout=VM_LOCK_WAIT_S + 260,  # a suite beside this one may hold the VM lock
         )
     finally:
         stale.unlink()
