@@ -21,6 +21,7 @@ from pathlib import Path
 import can
 import pytest
 from host_timing import kept_real_time  # pytest puts tests/ on sys.path (no __init__.py)
+from vm_timing import VM_LOCK_WAIT_S  # ours may first wait for another suite's VM
 
 from rover_hil import config
 
@@ -161,10 +162,6 @@ VM = ROOT / "tools" / "vcan-vm"
 VM_JOB = ROOT / "tools" / "canopen_conformance_vm.sh"
 VM_SCALE = 10  # wall-clock allowances in the qemu TCG guest (Python 30-50x slower there)
 VM_TIMEOUT_S = 900
-# tools/vcan-vm runs one VM at a time on the machine: ours may first wait for another's,
-# which its own --timeout bounds: the longest a suite gives is the VM job's
-# (tests/test_vcan_two_process.py VM_LOCK_WAIT_S, 2 x its 1800 s hang guard).
-VM_WAIT_S = 2 * 1800
 
 
 # make test-full: the same checks run on the virtual bus in make test (test_drives_conform),
@@ -172,7 +169,7 @@ VM_WAIT_S = 2 * 1800
 # (2-3 minutes of TCG emulation) is the slowest item of the fast suite.
 @pytest.mark.full
 @pytest.mark.vcan
-@pytest.mark.timeout(VM_WAIT_S + VM_TIMEOUT_S + 120)
+@pytest.mark.timeout(VM_LOCK_WAIT_S + VM_TIMEOUT_S + 120)
 def test_conformance_on_socketcan_vcan0_in_the_vm(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -202,7 +199,7 @@ def test_conformance_on_socketcan_vcan0_in_the_vm(
         text=True,
         cwd=ROOT,
         env=env,
-        timeout=VM_WAIT_S + VM_TIMEOUT_S + 60,
+        timeout=VM_LOCK_WAIT_S + VM_TIMEOUT_S + 60,
     )
 
     def tail(name: str) -> str:

@@ -36,16 +36,13 @@ VM = ROOT / "tools" / "vcan-vm"
 SESSION = ROOT / "tools" / "vcan_session.sh"
 sys.path.insert(0, str(ROOT / "tools"))
 import guest_speed  # noqa: E402
+from vm_timing import JOB_TIMEOUT_S, VM_LOCK_WAIT_S  # noqa: E402 (tests/ is on sys.path)
 
 DRIVE_S = 5  # the drive's shortest length; longer if the guest is slow then (drive-s)
 VIVID = "vivid n_devs=1 node_types=0x1 num_inputs=1 input_types=0x0"  # one webcam capture node
 VIDEO = (320, 180, 10.0)  # a size and rate vivid's webcam input offers
 # Before F is known nothing can be derived: boot, imports and the workload, at any speed.
 HANG_GUARD_S = 1800
-# tools/vcan-vm runs one VM at a time on the machine: a boot may first wait for another
-# suite's VM, which holds the lock at most for its own --timeout; the longest a suite gives
-# is this job's (2 x HANG_GUARD_S, run_job). Every wait on a VM here allows for it.
-VM_LOCK_WAIT_S = 2 * HANG_GUARD_S
 # After F is known: the job's wall time (the bench's motion holds, the drive's duration)
 # plus its CPU work, which takes F times its native time.
 JOB_WALL_S, JOB_NATIVE_CPU_S = 120.0, 25.0
@@ -120,7 +117,7 @@ def run_job(out: Path) -> dict:
     env = dict(os.environ, HOST_S=f"{host_s:.6f}", ROVER_HIL_CACHE=str(default_cache_dir()))
     env |= {"VIDEO_WIDTH": str(VIDEO[0]), "VIDEO_HEIGHT": str(VIDEO[1])}
     env["VIDEO_FPS"] = f"{VIDEO[2]:g}"
-    cmd = [sys.executable, str(VM), "--timeout", str(VM_LOCK_WAIT_S), "--rw", str(out)]
+    cmd = [sys.executable, str(VM), "--timeout", str(JOB_TIMEOUT_S), "--rw", str(out)]
     cmd += ["--module", VIVID, "--script", str(SESSION), "--", str(out), str(DRIVE_S)]
     t0 = time.monotonic()
     p = subprocess.Popen(
