@@ -40,6 +40,12 @@ from rover_hil.errors import ConfigError, SafetyStop, UsageError  # noqa: E402
 # user's own setting wins.
 for _var in ("OPENCV_THREAD_POOL_ACTIVE_WAIT_WORKER", "OPENCV_THREAD_POOL_ACTIVE_WAIT_MAIN"):
     os.environ.setdefault(_var, "0")
+# Likewise OpenBLAS (numpy's, and the copy bundled with OpenCV): its worker thread spins for
+# 2^28 cycles after it starts and after every threaded call before it sleeps, 40-50 ms of CPU
+# per drive process beside the start-up on a 2-core machine (docs/PERFORMANCE.md, round 7,
+# startup). 4 is the least it takes (2^4 cycles): it sleeps at once. What is computed, and
+# by how many threads, is the same.
+os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", "4")
 
 _AS_PROGRAM = __name__ == "__main__" or sys.argv[0].endswith("rover-hil")  # as above
 
@@ -150,6 +156,8 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         code = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, inside the handler above
+        if _AS_PROGRAM:
+            _no_collection_at_exit()
         return code
     except (ConfigError, UsageError) as e:
         print(f"rover-hil: error: {e}", file=sys.stderr)
@@ -163,6 +171,17 @@ def _main(argv: Sequence[str] | None) -> int:
         where = f"{e.filename}: " if e.filename else ""
         print(f"rover-hil: error: {where}{e.strerror or e}", file=sys.stderr)
         return EXIT_USAGE
+
+
+def _no_collection_at_exit() -> None:
+    """The command has returned, so it has closed what it opened: what is in memory now is
+    left to the end of the process. The interpreter's shut-down would otherwise walk all of
+    it in its full collections to free reference cycles that nothing needs any more (150-180
+    ms of a drive's 170-220 ms exit; docs/PERFORMANCE.md, round 7, startup). Frozen, the
+    modules' teardown still frees by reference count, and what is made after this (the
+    threads' joins, atexit handlers) is collected as before. A command that raised keeps the
+    full collections: its garbage may hold what it did not get to close."""
+    gc.freeze()
 
 
 if __name__ == "__main__":
