@@ -13,7 +13,8 @@ CPU time (user + sys, the child's own rusage from wait4), best and median of N r
 Baselines, measured in the same invocation, runs interleaved with ours:
 - the floor: a bare interpreter importing the third-party libraries a camera-less drive
   needs (FLOOR below); no drive process can cost less than its libraries;
-- the camera's floor: the same with OpenCV (FLOOR_CAMERA), the floor of a with-camera drive;
+- the camera's floor: the same with OpenCV (FLOOR_CAMERA), the floor of a with-camera drive
+  (both floors with OpenBLAS's thread time-out that rover-hil sets for itself: FLOOR_ENV);
 - `python -c pass`: the interpreter alone.
 The camera's share (the with-camera drive less the camera-less one, best and median) is
 printed beside what OpenCV's import alone adds to the floor, its part of that share that no
@@ -51,10 +52,21 @@ DRIVE_CAMERA = ["drive", "--path", "straight", "--duration", "0.02"]
 NO_CAMERA_CASE, CAMERA_CASE = "drive 0.02 s, no camera", "drive 0.02 s, camera + VO"
 
 
-def run_child(argv: list[str], cwd: Path) -> tuple[float, float]:
+# The floors' interpreters get the library settings that rover-hil makes for itself before
+# it imports them (rover_hil/cli.py): OpenBLAS's threads would spin otherwise, 50-180 ms of
+# CPU of the floor that no drive pays.
+FLOOR_ENV = {
+    **os.environ,
+    "OPENBLAS_THREAD_TIMEOUT": os.environ.get("OPENBLAS_THREAD_TIMEOUT", "4"),
+}
+
+
+def run_child(argv: list[str], cwd: Path, env: dict[str, str] | None = None) -> tuple[float, float]:
     """(wall s, CPU s) of one child process; it must exit 0."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen(argv, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        argv, cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     _, status, ru = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
@@ -106,8 +118,8 @@ def main() -> int:
     py = str(ours.bin / "python")
     work = Path(tempfile.mkdtemp(prefix="bench_startup-"))
     base = {
-        "floor": lambda: run_child([py, "-c", FLOOR], ROOT),
-        "floor with OpenCV": lambda: run_child([py, "-c", FLOOR_CAMERA], ROOT),
+        "floor": lambda: run_child([py, "-c", FLOOR], ROOT, FLOOR_ENV),
+        "floor with OpenCV": lambda: run_child([py, "-c", FLOOR_CAMERA], ROOT, FLOOR_ENV),
         "python -c pass": lambda: run_child([py, "-c", "pass"], ROOT),
     }
     cases = {t.label: t.cases(work) for t in trees}
