@@ -42,6 +42,10 @@ if TYPE_CHECKING:
 
 # ----------------------------------------------------------------------------- sand texture
 _CACHE_TILES = 64  # ~16 MiB of 512^2 uint8 tiles plus their noise; enough for a 640x480 view
+# The view's travel [texture px] from where its mosaic was built before the tiles beyond the
+# side it moves towards are made ahead: it rebuilds after >= T/2 (256 px at T = 512), ~5 s
+# at the paper's 0.02 m/s and 0.2 mm/px, so the tiles get nearly all of that time.
+PREFETCH_AFTER_PX = 16.0
 
 
 def _zigzag(i: int) -> int:
@@ -216,6 +220,8 @@ class CameraRenderer:
         self.texture = SandTexture(sim)
         self._mosaic: np.ndarray | None = None
         self._origin = (0, 0)  # texture (col, row) of the mosaic's pixel (0, 0)
+        self._built_at = (0.0, 0.0)  # the view's (col, row) when the mosaic was built
+        self._ahead: set[tuple[int, bool]] = set()  # sides (axis, +) prefetched since then
         # Half-diagonal of the view, plus room for a blur kernel and interpolation.
         self._reach = 0.5 * math.hypot(self.width, self.height) + 4
         # The sensor noise of a frame depends on its seq alone, so the noise of the next frame
@@ -275,28 +281,61 @@ class CameraRenderer:
     def _ensure_mosaic(self, col: float, row: float, extra: float) -> None:
         """Keep a cached texture mosaic covering the view; rebuilt only when the view leaves it."""
         r = self._reach + extra
-        lo_c, hi_c, lo_r, hi_r = col - r, col + r, row - r, row + r
         if self._mosaic is not None:
             oc, orow = self._origin
             mh, mw = self._mosaic.shape
-            if lo_c >= oc and lo_r >= orow and hi_c < oc + mw - 1 and hi_r < orow + mh - 1:
+            if (
+                col - r >= oc
+                and row - r >= orow
+                and col + r < oc + mw - 1
+                and row + r < orow + mh - 1
+            ):
+                self._prefetch_ahead(col, row, r)
                 return
-        # Half a tile of slack each side: the view travels >= T/2 before the next rebuild.
-        T = self.texture.tile
-        m = T // 2
-        c0, r0 = math.floor((lo_c - m) / T) * T, math.floor((lo_r - m) / T) * T
-        c1, r1 = (math.floor((hi_c + m) / T) + 1) * T, (math.floor((hi_r + m) / T) + 1) * T
+        c0, r0, c1, r1 = self._mosaic_bounds(col, row, r)
         self._mosaic = self.texture.region(c0, r0, c1 - c0, r1 - r0)
         self._origin = (c0, r0)
-        # The ring of tiles around this mosaic is what the next rebuild will need.
-        ix0, iy0, ix1, iy1 = c0 // T - 1, r0 // T - 1, c1 // T, r1 // T
-        ring = [
-            (ix, iy)
-            for iy in range(iy0, iy1 + 1)
-            for ix in range(ix0, ix1 + 1)
-            if ix in (ix0, ix1) or iy in (iy0, iy1)
-        ]
-        self.texture.prefetch(ring)
+        self._built_at = (col, row)
+        self._ahead = set()
+
+    def _mosaic_bounds(self, col: float, row: float, r: float) -> tuple[int, int, int, int]:
+        """The texture span (col0, row0, col1, row1) of a mosaic built for a view of half-size
+        r at (col, row): whole tiles, with half a tile of slack each side, so that the view
+        travels >= T/2 before the next rebuild."""
+        T = self.texture.tile
+        m = T // 2
+        return (
+            math.floor((col - r - m) / T) * T,
+            math.floor((row - r - m) / T) * T,
+            (math.floor((col + r + m) / T) + 1) * T,
+            (math.floor((row + r + m) / T) + 1) * T,
+        )
+
+    def _prefetch_ahead(self, col: float, row: float, r: float) -> None:
+        """Once the view has moved PREFETCH_AFTER_PX towards a side of the mosaic since it was
+        built, make in the background the tiles that a rebuild there will need: the mosaic of
+        the view carried on to that edge (to both edges, moving towards a corner). The ring
+        all round that was made before (12 tiles at the start, 8 of them never seen on a
+        straight path) waits for the view to move that way; the frames are the same."""
+        oc, orow = self._origin
+        mh, mw = self._mosaic.shape  # type: ignore[union-attr]
+        bc, br = self._built_at
+        dc, dr = col - bc, row - br
+        sides = {(axis, d > 0) for axis, d in ((0, dc), (1, dr)) if abs(d) >= PREFETCH_AFTER_PX}
+        if sides <= self._ahead:
+            return
+        self._ahead |= sides
+        ec = (oc + mw - 1 - r if dc > 0 else oc + r) if abs(dc) >= PREFETCH_AFTER_PX else col
+        er = (orow + mh - 1 - r if dr > 0 else orow + r) if abs(dr) >= PREFETCH_AFTER_PX else row
+        T = self.texture.tile
+        keys: dict[tuple[int, int], None] = {}
+        for pc, pr in ((ec, row), (col, er), (ec, er)):
+            c0, r0, c1, r1 = self._mosaic_bounds(pc, pr, r)
+            for iy in range(r0 // T, r1 // T):
+                for ix in range(c0 // T, c1 // T):
+                    if not (oc <= ix * T < oc + mw and orow <= iy * T < orow + mh):
+                        keys[(ix, iy)] = None
+        self.texture.prefetch(list(keys))
 
     def render_clean(self, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
         """The noiseless, blur-free view at pose (x, y, yaw) in the slope frame."""

@@ -200,3 +200,43 @@ def test_camera_sim_warm_up_in_a_thread_gives_the_same_frames(cfg) -> None:  # t
     early.warm_up(0.0, 0.0, 0.0)
     early.close()  # waits for the warm-up, then stops the threads it started
     assert early._warming is None
+
+
+def test_tiles_are_made_ahead_only_towards_where_the_view_moves(cfg) -> None:  # type: ignore[no-untyped-def]
+    """The view's first steps along +x have the tiles beyond the mosaic's +x side made in the
+    background, and none beyond the sides it does not move to; the rebuild at that side then
+    finds every tile it needs made. The frames do not depend on it (the ideal reference)."""
+    r = CameraRenderer(cfg.sensors.camera, cfg.sim.camera)
+    tex, px = r.texture, r.m_per_px
+
+    def settled() -> set[tuple[int, int]]:
+        if tex._pool is not None:
+            tex._pool.submit(lambda: None).result()  # one worker, in order: all before are made
+        return set(tex._tiles)
+
+    r.render_clean(0.0, 0.0, 0.0)
+    T = tex.tile
+    (oc, orow), (mh, mw) = r._origin, r._mosaic.shape
+    inside = {
+        (ix, iy)
+        for ix in range(oc // T, (oc + mw) // T)
+        for iy in range(orow // T, (orow + mh) // T)
+    }
+    assert settled() == inside  # nothing ahead before the view moves
+    r.render_clean(10 * px, 0.0, 0.0)
+    assert settled() == inside  # not yet: 10 px
+    r.render_clean(20 * px, 0.0, 0.0)
+    ahead = settled() - inside
+    assert ahead and {ix for ix, _ in ahead} == {(oc + mw) // T}  # the +x side only
+    # On to the +x edge and past it: the rebuild's tiles are all made already.
+    edge_col = oc + mw - 1 - r._reach
+    r.render_clean((edge_col + 1) * px, 0.0, 0.0)
+    (oc2, orow2), (mh2, mw2) = r._origin, r._mosaic.shape
+    assert (oc2, orow2, mh2, mw2) != (oc, orow, mh, mw)  # rebuilt
+    needed = {
+        (ix, iy)
+        for ix in range(oc2 // T, (oc2 + mw2) // T)
+        for iy in range(orow2 // T, (orow2 + mh2) // T)
+    }
+    assert needed <= inside | ahead
+    r.close()
