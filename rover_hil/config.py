@@ -141,6 +141,13 @@ def _parse_overrides(overrides: Sequence[str]) -> list[tuple[str, list[str], Any
     return parsed
 
 
+def _with_sets(shown: str, section: str, parsed: list[tuple[str, list[str], Any]]) -> str:
+    """The name an error gives a section's source: the file, and the --set options that
+    changed it (the value an error names may be the option's, not the file's)."""
+    sets = " ".join(f"--set {text}" for text, parts, _ in parsed if parts[0] == section)
+    return f"{shown} (with {sets})" if sets else shown
+
+
 def _resolve_named(kind: str, name_or_path: str, config_dir: Path) -> Path:
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml") or "/" in name_or_path:
@@ -189,6 +196,7 @@ def load(
             if not isinstance(raws[parts[0]], dict):
                 continue  # build() reports the file itself
             _apply(raws[parts[0]], parts[1:], value, text)
+    shown = {section: _with_sets(name, section, parsed) for section, name in shown.items()}
 
     built: dict[str, Any] = {}
     for section, (_fname, cls) in FILES.items():
@@ -206,7 +214,7 @@ def load(
         for text, parts, value in parsed:
             if parts[0] == section and isinstance(raw, dict):
                 _apply(raw, parts[1:], value, text)
-        built[section] = build(SoilConfig, raw, display_path(path))
+        built[section] = build(SoilConfig, raw, _with_sets(display_path(path), section, parsed))
 
     if built["bus"].heartbeat_timeout_ms is not None:
         built["drives"] = dataclasses.replace(
@@ -232,15 +240,17 @@ def from_dict(data: Any, source: str, overrides: Sequence[str] = ()) -> Config:
         raws[section] = copy.deepcopy(data[section])
     for note in _upgrade(raws):
         log.warning("%s: %s", source, note)
-    for text, parts, value in _parse_overrides(overrides):
+    parsed = _parse_overrides(overrides)
+    for text, parts, value in parsed:
         if isinstance(raws[parts[0]], dict):
             _apply(raws[parts[0]], parts[1:], value, text)
     classes = {**{k: cls for k, (_f, cls) in FILES.items()}, "bus": BusConfig}
+    shown = {section: _with_sets(source, section, parsed) for section in SECTIONS}
     built = {
-        section: build(classes.get(section, SoilConfig), raws[section], source, section)
+        section: build(classes.get(section, SoilConfig), raws[section], shown[section], section)
         for section in SECTIONS
     }
-    _cross_check(built, {section: source for section in SECTIONS})
+    _cross_check(built, shown)
     cdir = data.get("config_dir")
     return Config(config_dir=Path(cdir) if isinstance(cdir, str) else DEFAULT_CONFIG_DIR, **built)
 

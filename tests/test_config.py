@@ -206,16 +206,36 @@ def test_overrides() -> None:
     c = config.load(overrides=["rover.wheel.radius_m=0.06", "soil.kx_m=0.02", "bus.channel=x"])
     assert c.rover.wheel.radius_m == 0.06 and c.soil.kx_m == 0.02 and c.bus.channel == "x"
     assert c.sim_soil.kx_m != 0.02 or c.sim_soil.name != c.soil.name  # only the controller's soil
-    with pytest.raises(ConfigError, match=r"rover.yaml: wheel.radius_m: must be > 0 \(got -1\)$"):
+    # A value that came from --set: the error names the option beside the file it changed.
+    with pytest.raises(
+        ConfigError,
+        match=r"rover.yaml \(with --set rover.wheel.radius_m=-1\): wheel.radius_m: must be > 0 "
+        r"\(got -1\)$",
+    ):
         config.load(overrides=["rover.wheel.radius_m=-1"])
+    with pytest.raises(
+        ConfigError,
+        match=r"soil/toyoura.yaml \(with --set soil.kx_m=-1 --set soil.n=2\): kx_m: must be > 0",
+    ):
+        config.load(overrides=["soil.kx_m=-1", "rover.wheel.radius_m=0.1", "soil.n=2"])
     with pytest.raises(ConfigError, match=r"^--set rover.wheel: expected KEY.PATH=VALUE$"):
         config.load(overrides=["rover.wheel"])
     with pytest.raises(ConfigError, match=r"^--set moon.x=1: unknown section 'moon'"):
         config.load(overrides=["moon.x=1"])
-    with pytest.raises(ConfigError, match=r"rover.yaml: wheel.spokes: unknown key$"):
+    with pytest.raises(ConfigError, match=r"rover.yaml \(with --set rover.wheel.spokes=12\): "):
         config.load(overrides=["rover.wheel.spokes=12"])
     with pytest.raises(ConfigError, match=r"^--set rover.nope.x=1: no such key rover.nope.x$"):
         config.load(overrides=["rover.nope.x=1"])
+
+
+def test_override_errors_name_only_the_options_of_the_failing_file(tmp_path: Path) -> None:
+    cdir = tmp_path / "config"
+    shutil.copytree(config.DEFAULT_CONFIG_DIR, cdir)
+    rover = cdir / "rover.yaml"
+    rover.write_text(rover.read_text().replace("radius_m:", "radius_m: -1 #", 1))
+    # The bad value is the file's: its name stands alone, the other file's --set is not named.
+    with pytest.raises(ConfigError, match=r"/rover.yaml: wheel.radius_m: must be > 0 \(got -1\)$"):
+        config.load(cdir, overrides=["control.gains.k1=0.25"])
 
 
 def test_resolved_config_round_trips_through_yaml() -> None:
@@ -257,7 +277,9 @@ def test_simulator_profiles_choose_the_sand_and_need_their_section(cdir: Path) -
         config.load(sim_soil="toyoura", overrides=["sim.profile=field"]).sim_soil.name == "toyoura"
     )
     with pytest.raises(
-        ConfigError, match=r"sim.yaml: profile: must be one of ideal, field \(got 'real'\)$"
+        ConfigError,
+        match=r"sim.yaml \(with --set sim.profile=real\): profile: must be one of ideal, field "
+        r"\(got 'real'\)$",
     ):
         config.load(overrides=["sim.profile=real"])
     text = (cdir / "sim.yaml").read_text()

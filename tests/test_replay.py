@@ -341,7 +341,10 @@ def test_config_from_dict_round_trip(config_dir) -> None:
     assert changed.control.gains.k1 == 0.25 and changed.rover == cfg.rover
     with pytest.raises(validate.ConfigError, match="c.yaml: rover: missing section"):
         config_mod.from_dict({k: v for k, v in cfg.to_dict().items() if k != "rover"}, "c.yaml")
+    # The error names the option that gave the value, beside the recorded file.
     with pytest.raises(
-        validate.ConfigError, match="c.yaml: loops.control_hz: sensor_hz must be a whole multiple"
+        validate.ConfigError,
+        match=r"^c.yaml \(with --set control.loops.control_hz=7\): loops.control_hz: sensor_hz "
+        "must be a whole multiple",
     ):
         config_mod.from_dict(cfg.to_dict(), "c.yaml", ["control.loops.control_hz=7"])

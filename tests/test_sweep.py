@@ -122,11 +122,13 @@ def test_bad_grids_are_one_line_naming_the_key(data, message: str) -> None:
         ({"slope_deg": [10, 60]}, "axes.slope_deg = 60: --slope 60"),
         (
             {"control.gains.k1": [100, -1]},
-            "axes.control.gains.k1 = -1: config/control.yaml: gains.k1: must be >= 0",
+            "axes.control.gains.k1 = -1: config/control.yaml (with --set control.gains.k1=-1): "
+            "gains.k1: must be >= 0",
         ),
         (
             {"control.gains.k9": [1]},
-            "axes.control.gains.k9 = 1: config/control.yaml: gains.k9: unknown key",
+            "axes.control.gains.k9 = 1: config/control.yaml (with --set control.gains.k9=1): "
+            "gains.k9: unknown key",
         ),
         ({"inject": ["drop-node@x"]}, "axes.inject = drop-node@x: --inject drop-node@x"),
         ({"soil": ["no-such-soil"]}, "axes.soil = no-such-soil: "),
