@@ -25,16 +25,18 @@ no defocus). Per set and camera:
 
 Closed loop (`--closed-loop NAME ...`): `rover-hil --set ... drive --path straight` (the
 default profile, field; lockstep) per seed, each set beside the defaults, in an order that
-rotates per seed; per run the exit, the truth's final and rms orientation / distance errors,
-VO frames and rejects, wall and process CPU (tools/bench_sim.py's `drive`, the CPU from the
-child's rusage).
+rotates per seed, after an uncounted 2 s warm-up drive. Per run: the exit, the truth's final
+and rms orientation / distance errors, the estimate's drift from the truth at the end, VO
+frames, rejects (by reason, from the /vo topic) and vo_stale events, wall, pace and process
+CPU (tools/bench_sim.py's `drive`; the CPU from the child's rusage). The runs end at the
+path's end by the estimate, so their lengths differ: the cost is compared per rover second.
 
 Real-time budget (`--budget NAME ...`): tools/bench_budget.py's `measure` (the bridge's own
 thread CPU in a real-time drive, in this process) with the set's overrides, alternating with
 the defaults. bench_budget has no option for config overrides: its `run_loops` is wrapped
 here to put the `--set`s in front of the drive's arguments.
 
-    .venv/bin/python tools/vo_tradeoff.py [--pairs 40] [--blocks 7] [--cachegrind]
+    .venv/bin/python tools/vo_tradeoff.py [--list] [--pairs 200] [--blocks 7] [--cachegrind]
         [--candidate NAME:KEY=V,KEY=V ...] [--closed-loop NAME ...] [--seeds 0 1 2]
         [--budget NAME ...] [--budget-s 15]
 """
@@ -72,7 +74,8 @@ DEFAULTS = "defaults"
 # The candidates of issue 19, round 7: fewer windows, a smaller window, one level less,
 # fewer iterations (with a coarser stop), and combinations. A 6x5 grid has 30 windows, as
 # many as min_inliers asks for: one window lost rejects the pair, so it is also tried with
-# min_inliers 20 (and confidence_inliers scaled with the window count, 60 * 30 / 80 ~ 22).
+# min_inliers 20 (and confidence_inliers scaled with the window count, 60 * 30 / 80 ~ 22);
+# an 8x6 grid likewise with min_inliers 18 (30 * 48 / 80; a pair without overlap gives 2-5).
 BUILTIN: tuple[str, ...] = (
     "grid8x6:grid_cols=8,grid_rows=6",
     "grid6x5:grid_cols=6,grid_rows=5",
@@ -85,8 +88,24 @@ BUILTIN: tuple[str, ...] = (
     "lk_epsilon_px=0.03",
     "6x5m20+w15+l2+i10:grid_cols=6,grid_rows=5,min_inliers=20,confidence_inliers=22,"
     "lk_window_px=15,lk_levels=2,lk_max_iters=10,lk_epsilon_px=0.03",
+    "w15+l2+i10:lk_window_px=15,lk_levels=2,lk_max_iters=10,lk_epsilon_px=0.03",
+    "8x6m18+l2+i10:grid_cols=8,grid_rows=6,min_inliers=18,confidence_inliers=36,lk_levels=2,"
+    "lk_max_iters=10,lk_epsilon_px=0.03",
 )
 FPS = 30.0  # the camera rate the pairs' motion is made at (bench_vo._pairs)
+# Not a parameter set: the ceiling of every one. VO's estimate_motion rejects each frame pair
+# at once (no OpenCV work; bench_budget's --split-pool does the same), the VO dropout limit
+# lifted; the camera still renders and the estimator runs on without VO.
+NO_VO = "no-vo"
+NO_VO_SETS = ("control.safety.vo_max_dropout_s=1000000",)
+NO_VO_LAUNCH = (
+    "import sys\n"
+    "from rover_hil.estimation.visual_odometry import _reject\n"
+    "from rover_hil.runtime import vo_worker\n"
+    "vo_worker.estimate_motion = lambda *a, **k: _reject('vo_tradeoff: VO left out', 0)\n"
+    "from rover_hil.cli import main\n"
+    "sys.exit(main(sys.argv[1:]))"
+)
 
 
 @dataclass(frozen=True)
@@ -96,7 +115,11 @@ class Candidate:
     params: VOConfig
 
     def set_args(self) -> list[str]:
-        return [x for o in self.overrides for x in ("--set", o)]
+        return [x for o in (*self.overrides, *self.extra) for x in ("--set", o)]
+
+    @property
+    def extra(self) -> tuple[str, ...]:
+        return NO_VO_SETS if self.name == NO_VO else ()
 
 
 def parse_candidate(spec: str) -> tuple[str, tuple[str, ...]]:
@@ -138,8 +161,9 @@ def candidates(specs: Sequence[str]) -> list[Candidate]:
 
 
 def pick(cands: Sequence[Candidate], names: Sequence[str]) -> list[Candidate]:
-    """The defaults and the named candidates, in that order."""
+    """The defaults and the named candidates, in that order (NO_VO: VO left out)."""
     by = {c.name: c for c in cands}
+    by.setdefault(NO_VO, Candidate(NO_VO, (), cands[0].params))
     missing = [n for n in names if n not in by]
     if missing:
         raise ValueError(f"unknown candidate(s) {', '.join(missing)}: one of {', '.join(by)}")
@@ -325,14 +349,22 @@ def closed_loop(cands: Sequence[Candidate], seeds: Sequence[int], duration: floa
 
     tmp = Path(tempfile.mkdtemp(prefix="vo_tradeoff-loop-"))
     extra = [] if duration is None else ["--duration", f"{duration:g}"]
+    # a first run of an invocation is slower (files and the page cache warming): not counted
+    bench_sim.drive(tmp / "warm-up", ["--duration", "2"])
     rows = []
+    bin_dir = bench_sim.BIN
     for k, seed in enumerate(seeds):
         for j in range(len(cands)):
             c = cands[(j + k) % len(cands)]
             out = tmp / f"{c.name}-s{seed}"
             ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             load0 = os.getloadavg()[0]
-            r = bench_sim.drive(out, ["--seed", str(seed), *extra], c.set_args())
+            if c.name == NO_VO:  # bench_sim.drive runs BIN/rover-hil: here, the launcher
+                bench_sim.BIN = _no_vo_bin(tmp)
+            try:
+                r = bench_sim.drive(out, ["--seed", str(seed), *extra], c.set_args())
+            finally:
+                bench_sim.BIN = bin_dir
             ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
             s = json.loads((out / "summary.json").read_text())
             vo = read_run(out, {"/vo"}).topic("/vo")
@@ -368,6 +400,17 @@ def closed_loop(cands: Sequence[Candidate], seeds: Sequence[int], duration: floa
             )
             print(_loop_row(rows[-1]), flush=True)
     return rows
+
+
+def _no_vo_bin(tmp: Path) -> Path:
+    """A folder whose `rover-hil` is this interpreter running NO_VO_LAUNCH."""
+    d = tmp / "no-vo-bin"
+    exe = d / "rover-hil"
+    if not exe.exists():
+        d.mkdir(exist_ok=True)
+        exe.write_text(f"#!{sys.executable}\n{NO_VO_LAUNCH}\n")
+        exe.chmod(0o755)
+    return d
 
 
 def _loop_row(r: dict) -> str:
@@ -407,8 +450,9 @@ def budget(cands: Sequence[Candidate], rounds: int, seconds: float) -> list:
         for j in range(len(cands)):
             c = cands[(j + k) % len(cands)]
             load0 = os.getloadavg()[0]
-            with _sets_in_front(c.set_args()):
-                r = bench_budget.measure(tmp / f"{c.name}-{k}", seconds)
+            with _sets_in_front(c.set_args() if c.name != NO_VO else []):
+                # measure() leaves VO's OpenCV work out itself, and lifts the dropout limit
+                r = bench_budget.measure(tmp / f"{c.name}-{k}", seconds, c.name != NO_VO)
             total = sum(r["bridge_cpu_s"].values())
             vo = sum(v for n, v in r["bridge_cpu_s"].items() if n.startswith("visual odometry"))
             pool = r["bridge_cpu_s"].get(bench_budget.POOL, 0.0)
@@ -483,10 +527,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cachegrind", action="store_true", help="instructions per pair too")
     ap.add_argument("--cg-pairs", type=int, default=20, help="pairs per cachegrind child")
     ap.add_argument("--no-offline", action="store_true", help="skip the offline comparison")
-    ap.add_argument("--closed-loop", nargs="+", default=[], metavar="NAME")
+    ap.add_argument(
+        "--closed-loop",
+        nargs="+",
+        default=[],
+        metavar="NAME",
+        help=f"candidates to drive beside the defaults ({NO_VO}: VO left out, the ceiling)",
+    )
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--duration", type=float, default=None, help="rover s (default: path end)")
-    ap.add_argument("--budget", nargs="+", default=[], metavar="NAME")
+    ap.add_argument(
+        "--budget", nargs="+", default=[], metavar="NAME", help="as --closed-loop, real time"
+    )
     ap.add_argument("--budget-s", type=float, default=15.0, help="real-time drive seconds")
     ap.add_argument("--budget-rounds", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
