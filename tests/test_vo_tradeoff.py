@@ -47,6 +47,10 @@ def test_candidates_start_with_the_defaults_and_go_through_the_config_loader() -
     assert [c.name for c in vo_tradeoff.pick(cands, ["b"])] == ["defaults", "b"]
     with pytest.raises(ValueError, match="unknown candidate"):
         vo_tradeoff.pick(cands, ["c"])
+    # the VO-less ceiling: the defaults' VO parameters, with the dropout limit lifted
+    no_vo = vo_tradeoff.pick(cands, ["no-vo"])[1]
+    assert no_vo.params == cands[0].params
+    assert no_vo.set_args() == ["--set", "control.safety.vo_max_dropout_s=1000000"]
 
 
 @pytest.mark.parametrize(
