@@ -131,6 +131,27 @@ def test_vo_dropout_is_flagged_and_bridged() -> None:
     assert math.hypot(e.x_m - truth.xy[0], e.y_m - truth.xy[1]) < 3e-3
 
 
+def test_a_rejected_frame_pair_is_bridged_not_lost() -> None:
+    """A pair VO rejected (compose_increments gives a not-ok increment) breaks the chain at
+    its frame: the pose moves on by dead reckoning across it and the next increment, which
+    starts at that frame, is added from there. Its interval's motion is not dropped: before,
+    every rejected pair lost its frame interval's travel (10 mm off here after the 30)."""
+    truth = Truth(0.016, -0.0015, 0.0, slip=0.25)
+    est, frames, rejected = _est(), 0, 0
+    for _ in range(round(10.0 / DT)):
+        f = truth.frame()
+        if f.vo is not None:
+            frames += 1
+            if frames % 10 == 0:  # the pair ending at this frame rejected
+                f = dataclasses.replace(f, vo=VOIncrement(0.0, 0.0, 0.0, 0.0, False, span_s=VO_DT))
+                rejected += 1
+        e = est.update(f)
+    assert rejected == 30 and not e.vo_stale
+    # Left: at most one frame's timing between the cycle and the frame (each rejected pair
+    # alone would be 0.55 mm).
+    assert math.hypot(e.x_m - truth.xy[0], e.y_m - truth.xy[1]) < 2e-3
+
+
 def test_low_confidence_vo_is_ignored() -> None:
     est = _est()
     bad = VOIncrement(0.01, 0.0, 0.0, 0.0, True)  # confidence 0

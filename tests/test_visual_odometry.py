@@ -189,11 +189,18 @@ def test_a_cycles_increments_compose_in_the_first_frames_body_frame() -> None:
         )
 
     assert compose_increments([]) is None
-    assert compose_increments([(0.0, 0.1, est(1.0, 0.0, 0.9, ok=False))]) is None
+    # A rejected pair: the chain breaks at its frame (a not-ok increment, not None, so that
+    # the estimator restarts the chain there instead of adding the next pair to the old pose).
+    for items in (
+        [(0.0, 0.1, est(1.0, 0.0, 0.9, ok=False))],
+        [(0.1, 0.1, est(1.0, 0.0, 0.9)), (0.15, 0.05, est(5.0, 0.0, 0.1, ok=False))],
+    ):
+        broken = compose_increments(items)
+        assert broken is not None and not broken.ok and broken.confidence == 0.0
+        assert broken.span_s == pytest.approx(sum(span for _, span, _ in items))
     inc = compose_increments(
         [
             (0.1, 0.1, est(1.0, math.pi / 2, 0.9)),
-            (0.15, 0.05, est(5.0, 0.0, 0.1, ok=False)),  # rejected: not composed
             (0.2, 0.1, est(1.0, 0.0, 0.7)),
         ]
     )

@@ -15,7 +15,9 @@ state and the only cross-sensor redundancy is the yaw (gyro vs VO dyaw):
 - position: each good VO increment (dx, dy), expressed in the body frame of the previous
   camera frame, is rotated by the fused yaw at that frame and added to the position of that
   frame (integrated in the slope frame); between VO frames the position is predicted with
-  the body velocity.
+  the body velocity. A frame whose pair VO rejected (a not-ok increment) is predicted the
+  same way and becomes the anchor of the next increment, which starts at that frame: the
+  rejected interval is covered by the velocity, not dropped.
 - body velocity: VO increment / its time span, low-passed (velocity_time_constant_s).
 - VO dropout (no good increment for vo_timeout_s): dead reckoning from encoders and gyro,
   each wheel's ground speed being r w (1 - s) with its last slip ratio and slip angle;
@@ -243,6 +245,7 @@ class Estimator:
 
         vo = frame.vo
         stale_before = self._vo_age > p.vo_timeout_s
+        placed_by_vo = False  # this cycle's position came from a VO increment
         if vo is not None:
             span = float(vo.span_s) if vo.span_s is not None else self._since_vo
             dx, dy, dyaw = float(vo.dx_m), float(vo.dy_m), float(vo.dyaw_rad)
@@ -280,22 +283,24 @@ class Estimator:
                 self._vo_age = 0.0
                 self._vo_seen = True
                 self._dr = 0.0
+                placed_by_vo = True
             else:
-                # A bad increment, or the first good one after a gap (its previous frame is
-                # not the one the pose was anchored at): the VO chain restarts from here.
+                # A rejected frame pair, or the first good one after a gap (its previous frame
+                # is not the one the pose was anchored at): the VO chain restarts at this
+                # frame, from the pose the cycle's dead reckoning gives below.
                 self._yaw_vo = self._yaw
                 if good:
                     self._vo_age = 0.0
-            # Every camera frame becomes the anchor of the next increment.
-            self._anchor_x, self._anchor_y = self._x, self._y
-            self._anchor_yaw = self._yaw
             self._since_vo = 0.0
 
         stale = self._vo_age > p.vo_timeout_s
         if stale:
             flags.append("vo_stale")
             self._vx, self._vy = self._dead_reckoning_velocity(steer, wrate, fresh)
-        if vo is None or stale:
+        if not placed_by_vo:
+            # Between frames, and across a frame whose motion VO could not measure, the pose
+            # moves on with the velocity (VO's, or the wheels' once VO is stale): a rejected
+            # pair's interval is covered, not lost (the next increment starts at its frame).
             c, sn = math.cos(self._yaw), math.sin(self._yaw)
             step_x = (c * self._vx - sn * self._vy) * dt
             step_y = (sn * self._vx + c * self._vy) * dt
@@ -303,6 +308,10 @@ class Estimator:
             self._y += step_y
             if stale:
                 self._dr += math.hypot(step_x, step_y)
+        if vo is not None:
+            # Every camera frame becomes the anchor of the next increment.
+            self._anchor_x, self._anchor_y = self._x, self._y
+            self._anchor_yaw = self._yaw
 
         vbx, vby, w = self._vx, self._vy, self._rate
         speed = math.hypot(vbx, vby)

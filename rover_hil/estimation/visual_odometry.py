@@ -267,12 +267,16 @@ def estimate_motion(
 
 
 def compose_increments(items: list[tuple[float, float, VOEstimate]]) -> VOIncrement | None:
-    """The accepted VO results of one sensor cycle, (frame time, span, estimate) each,
-    composed into the estimator's one increment (in the first frame's body frame); None when
-    none was accepted."""
-    good = [(span, e) for _, span, e in items if e.ok]
-    if not good:
+    """The VO results of one sensor cycle, (frame time, span, estimate) each, composed into
+    the estimator's one increment (in the first frame's body frame); None when no frame pair
+    was estimated. If any pair was rejected, a not-ok increment: the cycle's frames came, but
+    their chain of motion is broken there, so the estimator restarts it at this cycle's pose
+    (dead-reckoned) instead of adding the next increment to the pose before the gap."""
+    if not items:
         return None
+    if not all(e.ok for _, _, e in items):
+        return VOIncrement(0.0, 0.0, 0.0, 0.0, False, span_s=sum(span for _, span, _ in items))
+    good = [(span, e) for _, span, e in items]
     dx = dy = yaw = span_s = 0.0
     conf = 1.0
     for span, e in good:
