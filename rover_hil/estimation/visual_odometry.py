@@ -276,10 +276,9 @@ def compose_increments(items: list[tuple[float, float, VOEstimate]]) -> VOIncrem
         return None
     if not all(e.ok for _, _, e in items):
         return VOIncrement(0.0, 0.0, 0.0, 0.0, False, span_s=sum(span for _, span, _ in items))
-    good = [(span, e) for _, span, e in items]
     dx = dy = yaw = span_s = 0.0
     conf = 1.0
-    for span, e in good:
+    for _, span, e in items:
         c, s = math.cos(yaw), math.sin(yaw)
         dx += c * e.dx_m - s * e.dy_m
         dy += s * e.dx_m + c * e.dy_m
